@@ -1,0 +1,1 @@
+"""ehsa_jax: a differentiable, vectorized fleet simulator and PHM system for EHSA pairs."""

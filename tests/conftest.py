@@ -1,0 +1,20 @@
+"""Test configuration: float64, strict dtype promotion, rank promotion errors, a key fixture."""
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+@pytest.fixture
+def getkey():
+    """Return a function that hands out fresh, never reused PRNG keys."""
+    state = {"key": jax.random.key(20261214)}
+
+    def _getkey():
+        state["key"], sub = jax.random.split(state["key"])
+        return sub
+
+    return _getkey
