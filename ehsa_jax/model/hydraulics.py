@@ -1,0 +1,217 @@
+"""Fluid properties, metering orifices, passages, chambers, mode and solenoid valves (PHYSICS.md §1.5–1.6).
+
+Passages and ports. The servo-valve ports, the passages and the mode-valve ports are small
+volumes (≈ 1 cm³) between large restrictions. Kept as pressure states they have time constants
+V / (β ∂Q/∂p) of 0.1–10 µs, far below the 1e-4 s step and every dynamics of interest, so they are
+eliminated: their volume is added to the chamber volume and each flow path is the series
+combination of its restrictions, 1/A_eff² = 1/A_edge² + 1/A_passage² + 1/A_mode², exact for
+turbulent orifices of one C_d in series. Each metering edge is combined with its own passage;
+the shared passage of edges PA and AT is thereby counted once per edge, which matters only when
+both edges pass comparable flows, i.e. at null, where the passage drop is negligible.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ..params import FluidParams, HydraulicsParams, MeteringParams, ModeValveParams, SolenoidParams
+from .smooth import dead_zone, ramp, smooth_abs, smoothstep01, ssqrt
+
+# ------------------------------------------------------------------------------------------
+# Fluid
+
+
+def density(fl: FluidParams, temp):
+    r"""Fluid density ρ(T) = ρ_ref (1 − α_T (T − T_ref)) [kg/m³]."""
+    return fl.rho_ref * (1.0 - fl.expansion * (temp - fl.temp_ref))
+
+
+def kinematic_viscosity(fl: FluidParams, temp):
+    r"""Kinematic viscosity from the Walther fit [m²/s].
+
+    log10 log10(ν[cSt] + 0.7) = A − B log10(T[K]).
+    """
+    nu_cst = jnp.power(10.0, jnp.power(10.0, fl.walther_a - fl.walther_b * jnp.log10(temp))) - 0.7
+    return 1e-6 * nu_cst
+
+
+def bulk_modulus(fl: FluidParams, p, temp):
+    r"""Effective bulk modulus with entrained air and container compliance β_e(p, T) [Pa].
+
+    E(p) = E_l [1 + α (p_a/(p_a + p_g))^{1/n}] / [1 + α (p_a^{1/n}/n)(p_a + p_g)^{−(n+1)/n} E_l]
+    (MathWorks hydraulic fluid), E_l = E_0 (1 − c_T (T − T_ref)) + c_p p_g, p_g = p − p_a gauge,
+    then 1/β_e = 1/E + D/(E_wall t). ``p`` is absolute, floored smoothly at the vapour pressure.
+    """
+    p = fl.p_vapour + ramp(p - fl.p_vapour, 1e3)
+    pg = p - fl.p_atm
+    e_l = fl.bulk_liquid * (1.0 - fl.bulk_temp_coeff * (temp - fl.temp_ref)) + fl.bulk_press_coeff * jnp.maximum(pg, 0.0)
+    n = fl.polytropic
+    pa = fl.p_atm
+    alpha = fl.air_fraction
+    num = 1.0 + alpha * jnp.power(pa / p, 1.0 / n)
+    den = 1.0 + alpha * (jnp.power(pa, 1.0 / n) / n) * jnp.power(p, -(n + 1.0) / n) * e_l
+    e = e_l * num / den
+    return 1.0 / (1.0 / e + fl.wall_compliance)
+
+
+# ------------------------------------------------------------------------------------------
+# Orifices
+
+
+def transition_pressure(rho, nu, cd, opening, re_tr):
+    r"""Laminar-turbulent transition pressure of a slot Δp_tr = (ρ/2)(Re_tr ν / (C_d D_h))², D_h = 2·opening [Pa]."""
+    d_h = 2.0 * opening
+    return 0.5 * rho * (re_tr * nu / (cd * d_h)) ** 2
+
+
+def orifice_flow(cd, area, rho, dp, dp_tr):
+    r"""Orifice flow Q = C_d A sqrt(2/ρ) ssqrt(Δp) [m³/s]."""
+    return cd * area * jnp.sqrt(2.0 / rho) * ssqrt(dp, dp_tr)
+
+
+def series_area(a1, a2):
+    r"""Equivalent area of two turbulent orifices in series A1 A2 / sqrt(A1² + A2²) [m²]."""
+    return a1 * a2 / jnp.sqrt(a1 * a1 + a2 * a2)
+
+
+def edge_openings(mt: MeteringParams, x_v):
+    r"""Effective openings of the edges PA, AT, PB, BT [m].
+
+    o_PA = sqrt(⟨x_v − u_PA⟩² + c_r²), o_AT = sqrt(⟨−x_v − u_AT⟩² + c_r²),
+    o_PB = sqrt(⟨−x_v − u_PB⟩² + c_r²), o_BT = sqrt(⟨x_v − u_BT⟩² + c_r²): the radial clearance
+    c_r gives the null leakage.
+    """
+    sgn = jnp.array([1.0, -1.0, -1.0, 1.0], dtype=jnp.result_type(x_v))
+    u = ramp(sgn * x_v - mt.laps, mt.ramp_eps)
+    return jnp.sqrt(u * u + mt.clearance**2)
+
+
+def metering_flows(mt: MeteringParams, hy: HydraulicsParams, x_v, p1, p2, p_s, p_r, mode_area, rho, nu):
+    r"""Flows from the servo-valve into chambers 1 and 2 through the mode valve [m³/s].
+
+    Q1 = Q_PA − Q_AT, Q2 = Q_PB − Q_BT, each edge in series with the passage and the mode-valve
+    port of its chamber (``mode_area`` [m²], zero in standby: ports blocked).
+
+    **Returns:** ``(q1, q2, dp_metering)``, where ``dp_metering`` is the drop across the open
+    metering edges that drives the flow force [Pa].
+    """
+    o = edge_openings(mt, x_v)
+    a_edge = mt.width * o
+    a_path = series_area(hy.passage_area, jnp.maximum(mode_area, 1e-12))
+    a_eff = series_area(a_edge, a_path)
+    dp_tr = transition_pressure(rho, nu, mt.cd, o, mt.re_tr)
+    dps = jnp.stack([p_s - p1, p1 - p_r, p_s - p2, p2 - p_r])
+    q = orifice_flow(mt.cd, a_eff, rho, dps, dp_tr)
+    q1 = q[0] - q[1]
+    q2 = q[2] - q[3]
+    # Share of each path's drop that falls on its metering edge (series orifices: ∝ 1/A²).
+    share = a_path**2 / (a_path**2 + a_edge**2)
+    dp_edges = dps * share
+    # The flow force follows the edges that pass flow: PA+BT for x_v > 0, PB+AT for x_v < 0.
+    w_pos = 0.5 * (1.0 + jnp.tanh(x_v / (4.0 * mt.clearance + mt.ramp_eps)))
+    dp_metering = w_pos * (dp_edges[0] + dp_edges[3]) + (1.0 - w_pos) * (dp_edges[1] + dp_edges[2])
+    return q1, q2, dp_metering
+
+
+# ------------------------------------------------------------------------------------------
+# Chambers
+
+
+def chamber_volumes(hy: HydraulicsParams, y_rel):
+    r"""Chamber volumes V1 = A (L_r (1 + f) + y) + V_p, V2 = A (L_e (1 + f) − y) + V_p [m³].
+
+    ``y_rel`` = y_r − y_b is the rod extension [m]; f the dead-volume fraction; V_p the passage volume.
+    The volumes are floored at 1 % of the dead volume so that a stroke-end overshoot stays finite.
+    """
+    a = hy.piston_area
+    v1 = a * (hy.stroke_ret * (1.0 + hy.dead_fraction) + y_rel) + hy.passage_volume
+    v2 = a * (hy.stroke_ext * (1.0 + hy.dead_fraction) - y_rel) + hy.passage_volume
+    v_min = 0.01 * a * hy.dead_fraction * jnp.minimum(hy.stroke_ret, hy.stroke_ext) + hy.passage_volume
+    return jnp.maximum(v1, v_min), jnp.maximum(v2, v_min)
+
+
+def chamber_pressure_rates(fl: FluidParams, hy: HydraulicsParams, p1, p2, q1, q2, y_rel, v_rel, temp, p_ext):
+    r"""Chamber pressure rates [Pa/s].
+
+    ṗ1 = β_e(p1)/V1 (Q1 − A v − K_li (p1 − p2) − K_le (p1 − p_ext)),
+    ṗ2 = β_e(p2)/V2 (Q2 + A v + K_li (p1 − p2) − K_le (p2 − p_ext)),
+    with v = ẏ_r − ẏ_b; Q1, Q2 hold every other flow into the chambers (servo-valve, bypass, checks).
+    """
+    v1, v2 = chamber_volumes(hy, y_rel)
+    a = hy.piston_area
+    q_li = hy.leak_internal * (p1 - p2)
+    dp1 = bulk_modulus(fl, p1, temp) / v1 * (q1 - a * v_rel - q_li - hy.leak_external * (p1 - p_ext))
+    dp2 = bulk_modulus(fl, p2, temp) / v2 * (q2 + a * v_rel + q_li - hy.leak_external * (p2 - p_ext))
+    return dp1, dp2
+
+
+# ------------------------------------------------------------------------------------------
+# Mode valve, standby damping, solenoid valve
+
+
+def mode_open_fraction(mv: ModeValveParams, x_m):
+    r"""Fraction of the servo-valve ports opened by the mode valve s(x_m) ∈ [0, 1] [-].
+
+    The holes start to uncover at 30 % of the stroke and are fully open at 90 % (circular-segment
+    area approximated by a C¹ smoothstep).
+    """
+    return smoothstep01((x_m / mv.stroke - 0.3) / 0.6)
+
+
+def standby_flows(mv: ModeValveParams, p1, p2, s_open, area):
+    r"""Flows into chambers 1, 2 through the damping orifice and the anti-cavitation checks [m³/s].
+
+    Laminar damping orifice Q_d = (p2 − p1) A² / c_d into chamber 1 (so that F = c_d v), and checks
+    Q_c,k = g_c ⟨p_sb − p_k⟩ from the damped-mode reservoir, both active as the mode valve closes.
+    """
+    closed = 1.0 - s_open
+    g_d = area * area / mv.c_damp
+    q_d = closed * g_d * (p2 - p1)
+    q_c1 = closed * mv.g_check * ramp(mv.p_standby - p1, 1e4)
+    q_c2 = closed * mv.g_check * ramp(mv.p_standby - p2, 1e4)
+    return q_d + q_c1, -q_d + q_c2
+
+
+def mode_valve_acceleration(mv: ModeValveParams, x_m, v_m, p_pilot, p_r):
+    r"""Mode-valve spool acceleration [m/s²].
+
+    m ẍ = (p_pilot − p_r) A_pis − F_0 − k x − c ẋ − F_stop, stops at 0 and at the stroke.
+    """
+    eps = 1e-3 * mv.stroke
+    f_stop = mv.k_stop * (ramp(x_m - mv.stroke, eps) - ramp(-x_m, eps))
+    f = (p_pilot - p_r) * mv.piston_area - mv.preload - mv.k_spring * x_m - mv.damping * v_m - f_stop
+    return f / mv.mass
+
+
+def pilot_pressure_rate(mv: ModeValveParams, p_pilot, s_solenoid, p_s, p_r):
+    r"""Pilot chamber pressure rate ṗ = (p_r + (p_s − p_r) s_sol − p) / τ_pilot [Pa/s]."""
+    return (p_r + (p_s - p_r) * s_solenoid - p_pilot) / mv.tau_pilot
+
+
+def solenoid_rates(sv: SolenoidParams, i_s, x_s, energized):
+    r"""Solenoid current rate and massless poppet velocity.
+
+    L di/dt = U·on − R i;  ẋ = dz(K_mag i² − F_0 − k x − F_stop, F_s) / c. The poppet's mass (1 g)
+    against its 30 N s/m damping has a 33 µs time constant and is neglected; its static friction
+    becomes a dead band. The stops have 8 × the spring stiffness.
+
+    **Returns:** ``(di_s, dx_s, s_open)`` [A/s], [m/s] and the poppet opening fraction [-].
+    """
+    di = (sv.voltage * energized - sv.resistance * i_s) / sv.inductance
+    eps = 1e-3 * sv.stroke
+    k_stop = 8.0 * sv.k_spring
+    f_stop = k_stop * (ramp(x_s - sv.stroke, eps) - ramp(-x_s, eps))
+    f = sv.k_mag * i_s * i_s - sv.preload - sv.k_spring * x_s - f_stop
+    dx = dead_zone(f, sv.f_static, 0.02 * sv.f_static + 1e-3) / sv.damping
+    s_open = smoothstep01(x_s / sv.stroke)
+    return di, dx, s_open
+
+
+def solenoid_voltage(sv: SolenoidParams, energized):
+    r"""Voltage applied to the solenoid coil U·on [V]."""
+    return sv.voltage * energized
+
+
+def smooth_abs_dp(p1, p2):
+    r"""|p1 − p2| smoothed with a 10 kPa width [Pa]."""
+    return smooth_abs(p1 - p2, 1e4)

@@ -1,0 +1,253 @@
+"""The state of the active-standby pair, its vector field and its analogue outputs.
+
+The state is one flat array ``y`` of ``N_STATES`` = 2 × 22 + 2 entries: 22 per actuator (rows
+of `ACT`), then the surface position and velocity. A flat array is what the fixed-step loop
+carries fastest in the batch-last layout (DESIGN.md "Scale"). Physics is written for one
+actuator at one instant (`actuator_rates`) and mapped over the two actuators with `jax.vmap`.
+
+The inputs held over one controller tick are a `Drive`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..params import ActuatorParams, FluidParams, PairParams, SensorParams
+from . import hydraulics as hyd
+from . import mechanics as mech
+from . import sensors as sens
+from . import servovalve as sv
+from . import torque_motor as tmo
+
+
+class ACT:
+    """Indices of the per-actuator state vector (units in brackets)."""
+
+    I1 = 0  # coil current, lane 1 [A]
+    I2 = 1  # coil current, lane 2 [A]
+    IE = 2  # eddy-lagged coil current seen by the magnetic circuit [A]
+    TH = 3  # armature / jet-pipe rotation theta [rad]
+    OM = 4  # armature angular velocity [rad/s]
+    XV = 5  # spool position x_v [m]
+    P1 = 6  # chamber 1 pressure (extend side) [Pa]
+    P2 = 7  # chamber 2 pressure [Pa]
+    XM = 8  # mode-valve spool position [m]
+    VM = 9  # mode-valve spool velocity [m/s]
+    XS = 10  # solenoid-valve poppet position [m]
+    IS = 11  # solenoid current [A]
+    PP = 12  # mode-valve pilot pressure [Pa]
+    YB = 13  # body (support) displacement [m]
+    VB = 14  # body velocity [m/s]
+    YR = 15  # rod displacement [m]
+    VR = 16  # rod velocity [m/s]
+    Z = 17  # seal bristle deflection [m]
+    L1 = 18  # LVDT filter output [m]
+    L2 = 19  # LVDT filter derivative [m/s]
+    LV = 20  # spool LVT filter output [m]
+    DP = 21  # delta-p transducer output [Pa]
+    N = 22
+
+
+N_ACT = ACT.N
+YF = 2 * N_ACT  # surface position in rod-line coordinates y_f [m]
+VF = 2 * N_ACT + 1  # surface velocity [m/s]
+N_STATES = 2 * N_ACT + 2
+
+
+class Drive(NamedTuple):
+    """Inputs held constant over one controller tick (zero-order hold)."""
+
+    i_cmd: Float[Array, "2"]  # DAC current command per actuator [A]
+    lane: Float[Array, "2"]  # electrical lane per actuator, 0 or 1 [-]
+    solenoid_on: Float[Array, "2"]  # solenoid energized per actuator [-]
+    k_load: Float[Array, ""]  # load stiffness k_L [N/m]
+    x_offset: Float[Array, ""]  # load offset x_o [m]
+    f_dist: Float[Array, ""]  # disturbance force F_d [N]
+    p_s: Float[Array, ""]  # supply pressure [Pa]
+    p_r: Float[Array, ""]  # return pressure [Pa]
+    temp: Float[Array, ""]  # fluid temperature [K]
+    a_vib: Float[Array, ""]  # airframe vibration acceleration [m/s^2]
+
+
+def split(y):
+    """``y`` (N_STATES,) -> (actuator states (2, 22), surface position, surface velocity)."""
+    return y[: 2 * N_ACT].reshape(2, N_ACT), y[YF], y[VF]
+
+
+def join(act, y_f, v_f):
+    return jnp.concatenate([act.reshape(-1), jnp.stack([y_f, v_f])])
+
+
+def _coil_commands(i_cmd, lane):
+    """Each lane's amplifier drives its own coil; the inactive lane commands zero current."""
+    return i_cmd * (1.0 - lane), i_cmd * lane
+
+
+def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f, v_f,
+                   i_cmd, lane, sol_on, p_s, p_r, temp, a_vib):
+    r"""Time derivative of one actuator's state and its force on the surface.
+
+    Servo-valve (torque motor, first stage, receivers, massless spool), metering and mode
+    valve, chambers, mechanics and analogue sensor filters; see the subsystem modules for each
+    equation.
+
+    **Returns:** ``(dx (22,), f_conn [N], aux)``, ``aux`` a dict of internal signals.
+    """
+    tm, fs, jet, sp, mt, hy, mv, so, me, sl = (
+        ap.torque_motor, ap.first_stage, ap.jet, ap.spool, ap.metering, ap.hydraulics,
+        ap.mode_valve, ap.solenoid, ap.mechanics, ap.seals,
+    )
+    i1, i2, ie, th, om, xv = x[ACT.I1], x[ACT.I2], x[ACT.IE], x[ACT.TH], x[ACT.OM], x[ACT.XV]
+    p1, p2, xm, vm, xs, i_s, pp = x[ACT.P1], x[ACT.P2], x[ACT.XM], x[ACT.VM], x[ACT.XS], x[ACT.IS], x[ACT.PP]
+    yb, vb, yr, vr, z = x[ACT.YB], x[ACT.VB], x[ACT.YR], x[ACT.VR], x[ACT.Z]
+    l1, l2, lv, dpf = x[ACT.L1], x[ACT.L2], x[ACT.LV], x[ACT.DP]
+
+    rho = hyd.density(fl, temp)
+    nu = hyd.kinematic_viscosity(fl, temp)
+
+    # Electrical: current amplifiers, eddy-current lag, torque motor.
+    c1, c2 = _coil_commands(i_cmd, lane)
+    di1 = (c1 - i1) / tm.tau_amp
+    di2 = (c2 - i2) / tm.tau_amp
+    die = (i1 + i2 - ie) / tm.tau_eddy
+    t_motor = tmo.torque(tm, th, tm.turns * ie, temp)
+
+    # First stage and spool.
+    x_j = sv.jet_deflection(fs, th)
+    pa_bl, pb_bl = sv.blocked_receiver_pressures(jet, x_j, p_s, p_r)
+    r_r = sv.receiver_resistance(jet, rho, p_s, p_r)
+    dom = sv.armature_acceleration(fs, th, om, xv, t_motor, 1e-3 * fs.x_j_max / fs.r_j)
+
+    # Mode valve and solenoid.
+    di_s, dxs, s_sol = hyd.solenoid_rates(so, i_s, xs, sol_on)
+    dpp = hyd.pilot_pressure_rate(mv, pp, s_sol, p_s, p_r)
+    dvm = hyd.mode_valve_acceleration(mv, xm, vm, pp, p_r)
+    s_open = hyd.mode_open_fraction(mv, xm)
+
+    # Metering flows through the mode valve, standby damping and checks.
+    q1, q2, dp_m = hyd.metering_flows(mt, hy, xv, p1, p2, p_s, p_r, s_open * mv.port_area, rho, nu)
+    qs1, qs2 = hyd.standby_flows(mv, p1, p2, s_open, hy.piston_area)
+    f_fb = sv.feedback_force(fs, th, xv)
+    f_flow = sv.flow_force(sp, mt.width, xv, dp_m)
+    dxv, dp_ab = sv.spool_velocity(sp, pa_bl - pb_bl, f_fb, f_flow, xv, r_r)
+
+    # Chambers.
+    y_rel = yr - yb
+    v_rel = vr - vb
+    dp1, dp2 = hyd.chamber_pressure_rates(fl, hy, p1, p2, q1 + qs1, q2 + qs2, y_rel, v_rel, temp, fl.p_atm)
+
+    # Mechanics.
+    f_hyd = hy.piston_area * (p1 - p2)
+    f_c = mech.seal_coulomb(sl, p1, p2, fl.p_atm)
+    f_fr, dz = mech.seal_friction(sl, z, v_rel, f_c)
+    f_conn = mech.connection_force(me, yr, vr, y_f, v_f)
+    f_stop = mech.end_stop_force(hy, y_rel)
+    dvb, dvr = mech.actuator_accelerations(me, yb, vb, f_hyd, f_fr, f_conn, f_stop, a_vib)
+
+    # Analogue sensor filters.
+    dl1, dl2 = sens.lvdt_filter_rates(se, l1, l2, y_rel)
+    dlv = sens.first_order_rate(se.lvt_tau, lv, xv)
+    ddp = sens.first_order_rate(se.dp_tau, dpf, p1 - p2)
+
+    dx = jnp.stack([
+        di1, di2, die, om, dom, dxv, dp1, dp2, vm, dvm, dxs, di_s, dpp,
+        vb, dvb, vr, dvr, dz, dl1, dl2, dlv, ddp,
+    ])
+    aux = dict(
+        x_j=x_j, dp_ab=dp_ab, q1=q1, q2=q2, f_hyd=f_hyd, f_fr=f_fr, f_conn=f_conn,
+        di1=di1, di2=di2, s_open=s_open, t_motor=t_motor,
+    )
+    return dx, f_conn, aux
+
+
+def _actuator_map(params: PairParams, y, drive: Drive):
+    act, y_f, v_f = split(y)
+
+    def one(ap, x, i_cmd, lane, sol):
+        return actuator_rates(ap, params.fluid, params.sensors, x, y_f, v_f, i_cmd, lane, sol,
+                              drive.p_s, drive.p_r, drive.temp, drive.a_vib)
+
+    return jax.vmap(one)(params.actuators, act, drive.i_cmd, drive.lane, drive.solenoid_on), y_f, v_f
+
+
+def vector_field(t, y, args):
+    r"""dy/dt of the pair (a diffrax vector field); ``args = (params, drive)``.
+
+    Both actuators push the shared surface: M_eq ÿ_f = F_c,1 + F_c,2 − F_A − c_ext ẏ_f.
+    """
+    del t
+    params, drive = args
+    (dact, f_conn, _), y_f, v_f = _actuator_map(params, y, drive)
+    a_f = mech.surface_acceleration(params.surface, jnp.sum(f_conn), y_f, v_f, drive.k_load,
+                                    drive.x_offset, drive.f_dist, drive.a_vib)
+    return join(dact, v_f, a_f)
+
+
+def outputs(params: PairParams, y, drive: Drive):
+    r"""Noiseless analogue sensor outputs and true (virtual) signals at state ``y``.
+
+    **Returns:** ``(raw, virtual)``: dicts of arrays; per-actuator entries have shape ``(2,)``
+    (``coil_current`` and ``coil_voltage``: ``(2, 2)``, actuator × lane).
+    """
+    (dact, f_conn, aux), y_f, v_f = _actuator_map(params, y, drive)
+    act = split(y)[0]
+    tm = params.actuators.torque_motor
+    r_coil = tmo.coil_resistance(tm, drive.temp)
+    currents = jnp.stack([act[:, ACT.I1], act[:, ACT.I2]], axis=-1)
+    di = jnp.stack([aux["di1"], aux["di2"]], axis=-1)
+    voltages = r_coil[:, None] * currents + tm.coil_l[:, None] * di
+    raw = dict(
+        lvdt=act[:, ACT.L1],
+        spool_lvt=act[:, ACT.LV],
+        dp=act[:, ACT.DP],
+        coil_current=currents,
+        coil_voltage=voltages,
+        solenoid_current=act[:, ACT.IS],
+        mode_lvt=act[:, ACT.XM],
+    )
+    virtual = dict(
+        y_rod=act[:, ACT.YR],
+        y_rel=act[:, ACT.YR] - act[:, ACT.YB],
+        v_rel=act[:, ACT.VR] - act[:, ACT.VB],
+        x_spool=act[:, ACT.XV],
+        theta=act[:, ACT.TH],
+        x_jet=aux["x_j"],
+        p1=act[:, ACT.P1],
+        p2=act[:, ACT.P2],
+        f_hyd=aux["f_hyd"],
+        f_friction=aux["f_fr"],
+        f_conn=f_conn,
+        q1=aux["q1"],
+        mode_open=aux["s_open"],
+        y_surface=y_f,
+        v_surface=v_f,
+    )
+    return raw, virtual
+
+
+def rest_state(params: PairParams, drive: Drive):
+    r"""Analytic rest state of the pair for constant ``drive`` with zero load.
+
+    Valve centred, actuators centred, active chambers at the symmetric null pressure
+    (p_s + p_r)/2, standby chambers at the damped-mode pressure, mode and solenoid valves at their
+    end positions (preload against the stop). With a load offset use `ehsa_jax.simulate.settle`.
+    """
+    dtype = params.dtype
+    ap = params.actuators
+    mv, so = ap.mode_valve, ap.solenoid
+    on = drive.solenoid_on
+    p_null = 0.5 * (drive.p_s + drive.p_r)
+    p_ch = on * p_null + (1.0 - on) * mv.p_standby
+    f_open = (drive.p_s - drive.p_r) * mv.piston_area - mv.preload - mv.k_spring * mv.stroke
+    xm = on * (mv.stroke + jnp.maximum(f_open, 0.0) / mv.k_stop) + (1.0 - on) * (-mv.preload / mv.k_stop)
+    i_s = on * so.voltage / so.resistance
+    xs = on * so.stroke
+    pp = on * drive.p_s + (1.0 - on) * drive.p_r
+    zeros = jnp.zeros((2,), dtype)
+    cols = {ACT.P1: p_ch, ACT.P2: p_ch, ACT.XM: xm, ACT.IS: i_s, ACT.XS: xs, ACT.PP: pp, ACT.DP: zeros}
+    act = jnp.stack([cols.get(k, zeros) for k in range(N_ACT)], axis=-1)
+    return join(act, jnp.zeros((), dtype), jnp.zeros((), dtype))
