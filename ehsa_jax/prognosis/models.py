@@ -1,0 +1,188 @@
+r"""Degradation state-space models for the particle filter (paper eq. 1, continuous part).
+
+The filter tracks an **augmented state** $z = [x, \theta_1, \dots, \theta_p]$: the fault indicator
+(feature) x and the parameters θ of the degradation model. Models are written for **one
+particle**; the filter vmaps them over particles and units, and draws their noise in bulk.
+
+The interface (:class:`AbstractDegradationModel`):
+
+- ``sample_initial(key, n, dtype) -> (n, d)``: draws from the prior p(z_0);
+- ``transition(z, eps, t, dt) -> z'``: one step from t to t + dt given a standard draw ``eps``
+  of shape ``(noise_dim,)`` from ``process_noise``;
+- ``log_likelihood(y, z, t)``: log p(y | z) of one scalar measurement;
+- ``indicator(z)``: the fault indicator compared with the hazard zone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from .noise import AbstractNoise, GaussianNoise, default_float
+
+
+class AbstractDegradationModel(eqx.Module):
+    """Interface of a degradation state-space model over an augmented state ``z`` ``(d,)``."""
+
+    process_noise: eqx.AbstractVar[AbstractNoise]
+
+    @property
+    def state_dim(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def noise_dim(self) -> int:
+        raise NotImplementedError
+
+    def sample_initial(self, key: PRNGKeyArray, n: int, dtype=None) -> Float[Array, "n d"]:
+        raise NotImplementedError
+
+    def transition(self, z: Float[Array, " d"], eps: Float[Array, " q"], t, dt) -> Float[Array, " d"]:
+        raise NotImplementedError
+
+    def log_likelihood(self, y, z: Float[Array, " d"], t) -> Float[Array, ""]:
+        raise NotImplementedError
+
+    def indicator(self, z: Float[Array, " d"]) -> Float[Array, ""]:
+        return z[0]
+
+
+def _arr(x, dtype):
+    return jnp.asarray(x, dtype=dtype)
+
+
+class ExpressionDegradation(AbstractDegradationModel):
+    r"""Fault indicator driven by a parametric trend g(t; θ) (e.g. a symbolic-regression model).
+
+    Transition over a step dt [h] (increment form, so the trend is followed from wherever the
+    state is, which is what lets the filter correct x and θ independently):
+
+    $x_{k+1} = x_k + g(t_k + dt; \theta_k) - g(t_k; \theta_k) + \sigma_x \sqrt{dt}\, e_x$,
+    $\theta_{k+1} = \theta_k + \sigma_\theta \sqrt{dt} \odot e_\theta$ (artificial random walk, if ``param_walk``),
+
+    $e \sim$ ``process_noise`` (standard), and the measurement
+    $y_k = x_k + \sigma_y v_k$, $v \sim$ ``measurement_noise`` (standard), so
+    $\log p(y|z) = \log p_v((y - x)/\sigma_y) - \log \sigma_y$.
+
+    Prior: $x_0 \sim \mathcal N(\mu_{x0}, s_{x0}^2)$, $\theta_0 \sim \mathcal N(\mu_\theta, \mathrm{diag}\, s_\theta^2)$.
+
+    **Fields** (p parameters; x in the feature's unit [f], t in [h]):
+
+    - ``trend``: ``g(t, theta) -> scalar``, static callable (t scalar [h], theta ``(p,)``) [f].
+    - ``x0_mean``, ``x0_std``: prior of x_0 [f].
+    - ``theta_mean``, ``theta_std``: prior of θ_0 ``(p,)`` [units of θ].
+    - ``sigma_x``: process noise of x [f / sqrt(h)].
+    - ``sigma_theta``: random-walk scale of θ ``(p,)`` [units of θ / sqrt(h)].
+    - ``sigma_y``: measurement noise scale [f].
+    - ``process_noise``, ``measurement_noise``: standard noise families (Gaussian by default).
+    - ``param_walk``: static; False freezes θ (noise_dim = 1), e.g. for long-term prediction.
+    """
+
+    trend: Callable = eqx.field(static=True)
+    x0_mean: Float[Array, ""]
+    x0_std: Float[Array, ""]
+    theta_mean: Float[Array, " p"]
+    theta_std: Float[Array, " p"]
+    sigma_x: Float[Array, ""]
+    sigma_theta: Float[Array, " p"]
+    sigma_y: Float[Array, ""]
+    process_noise: AbstractNoise
+    measurement_noise: AbstractNoise
+    param_walk: bool = eqx.field(static=True)
+
+    def __init__(
+        self,
+        trend: Callable,
+        *,
+        x0_mean,
+        x0_std,
+        theta_mean,
+        theta_std,
+        sigma_x,
+        sigma_theta,
+        sigma_y,
+        process_noise: AbstractNoise | None = None,
+        measurement_noise: AbstractNoise | None = None,
+        param_walk: bool = True,
+        dtype=None,
+    ):
+        if dtype is None:
+            # keep the dtype of an array prior (so dataclasses.replace preserves float32 models)
+            given = getattr(x0_mean, "dtype", None)
+            dtype = given if given is not None and jnp.issubdtype(given, jnp.floating) else default_float()
+        self.trend = trend
+        self.x0_mean = _arr(x0_mean, dtype)
+        self.x0_std = _arr(x0_std, dtype)
+        self.theta_mean = jnp.atleast_1d(_arr(theta_mean, dtype))
+        self.theta_std = jnp.broadcast_to(_arr(theta_std, dtype), self.theta_mean.shape)
+        self.sigma_x = _arr(sigma_x, dtype)
+        self.sigma_theta = jnp.broadcast_to(_arr(sigma_theta, dtype), self.theta_mean.shape)
+        self.sigma_y = _arr(sigma_y, dtype)
+        self.process_noise = GaussianNoise() if process_noise is None else process_noise
+        self.measurement_noise = GaussianNoise() if measurement_noise is None else measurement_noise
+        self.param_walk = param_walk
+
+    @property
+    def n_params(self) -> int:
+        return self.theta_mean.shape[0]
+
+    @property
+    def state_dim(self) -> int:
+        return 1 + self.n_params
+
+    @property
+    def noise_dim(self) -> int:
+        return self.state_dim if self.param_walk else 1
+
+    @property
+    def dtype(self):
+        return self.x0_mean.dtype
+
+    def with_frozen_params(self) -> "ExpressionDegradation":
+        """The same model with θ held constant (noise only on x): cheaper long-term prediction."""
+        return dataclasses.replace(self, param_walk=False)
+
+    def astype(self, dtype) -> "ExpressionDegradation":
+        """Cast every floating array leaf to ``dtype`` (e.g. float32 for fleet sweeps)."""
+        return jax.tree.map(
+            lambda a: a.astype(dtype) if eqx.is_array(a) and jnp.issubdtype(a.dtype, jnp.floating) else a, self
+        )
+
+    def sample_initial(self, key, n, dtype=None):
+        dtype = self.dtype if dtype is None else dtype
+        e = jax.random.normal(key, (n, self.state_dim), dtype)
+        mean = jnp.concatenate([self.x0_mean[None], self.theta_mean]).astype(dtype)
+        std = jnp.concatenate([self.x0_std[None], self.theta_std]).astype(dtype)
+        return mean[None, :] + std[None, :] * e
+
+    def transition(self, z, eps, t, dt):
+        x, theta = z[0], z[1:]
+        sq = jnp.sqrt(dt)
+        dx = self.trend(t + dt, theta) - self.trend(t, theta)
+        x_new = x + dx + self.sigma_x * sq * eps[0]
+        if self.param_walk:
+            theta = theta + self.sigma_theta * sq * eps[1:]
+        return jnp.concatenate([x_new[None], theta])
+
+    def log_likelihood(self, y, z, t):
+        return self.measurement_noise.log_prob((y - z[0]) / self.sigma_y) - jnp.log(self.sigma_y)
+
+
+def exponential_trend(t, theta):
+    r"""$g(t; a, b) = a\,e^{b t}$ (θ = [a, b]; a in [f], b in [1/h]); the constant offset cancels in increments."""
+    return theta[0] * jnp.exp(theta[1] * t)
+
+
+def power_trend(t, theta):
+    r"""$g(t; a, b) = a\, t^{b}$ for t >= 0 (θ = [a, b]; a in [f / h^b], b [-])."""
+    return theta[0] * jnp.power(jnp.maximum(t, 0.0), theta[1])
+
+
+def linear_trend(t, theta):
+    r"""$g(t; v) = v\, t$ (θ = [v], v in [f/h]): with Gaussian noise the model is linear-Gaussian."""
+    return theta[0] * t
