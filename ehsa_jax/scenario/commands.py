@@ -1,0 +1,204 @@
+"""Rod position commands x(t) = x_b(t) + x_v(t) + x_l(t) (paper eq. 2), rod-line coordinates [m].
+
+- **x_b, basic sequence** (`basic_command`): what every flight contains, placed by the flight plan:
+  a phase trim level (climb/cruise/descent), the take-off rotation and the landing flare, and
+  ``turns_per_climb_descent`` standard turns in climb and in descent (roll-in pulse, 60 s in the
+  turn, roll-out pulse of opposite sign; turn direction alternates).
+- **x_v, variable sequence** (`sample_events`, `variable_command`): random commands that differ in
+  every flight. Paper §6.1: "most of the time ... commands of very small amplitude and duration,
+  occurring randomly. Large commands are seldom given". Events arrive as a Poisson process whose
+  rate depends on the phase; each event is *small* (|A| exponential with mean
+  ``small_amplitude_m``, clipped at ``small_amplitude_max_m``, duration U[small_duration_*]) or, with
+  probability ``large_fraction``, *large* (|A| ~ U[large_amplitude_*], duration U[large_duration_*]),
+  with a random sign. Each is a pulse with raised-cosine edges (`pulse`).
+- **x_l, FCC gust response** (`gust_command`): the flight control computer counters the incidence
+  change of a gust: x_l = -G r_h LPF(w_g/V), a first-order lag ``fcc_lag_s`` of gain G = ``fcc_gust_gain``.
+
+Random events are drawn per *usage-track sample* i with the key ``fold_in(event_key, i)``, at most
+``max_events_per_sample`` per sample (the Poisson count is truncated, P ≈ (λΔt)^{M+1}/(M+1)!). The
+usage track counts them over the whole flight; a high-fidelity window regenerates exactly the same
+events for its samples, so windows and usage agree. The sum is rate limited (FCC rate limiter) and
+clipped to the stroke less a margin (`limit_command`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from .settings import CommandSettings
+
+TURN_HOLD_S = 60.0
+"""Time between the roll-in and the roll-out command of a basic turn [s]."""
+
+
+class CommandEvents(eqx.Module):
+    """Random command events (variable sequence), one row per event slot.
+
+    - ``onset_s``: start time from engine start [s]; ``amplitude_m``: signed amplitude [m];
+      ``duration_s``: pulse duration [s]; ``large``: large-command flag; ``active``: slot used.
+    """
+
+    onset_s: Float[Array, "*n"]
+    amplitude_m: Float[Array, "*n"]
+    duration_s: Float[Array, "*n"]
+    large: Bool[Array, "*n"]
+    active: Bool[Array, "*n"]
+
+
+def phase_event_rate(phase: Int[Array, "*n"], c: CommandSettings, dtype=None) -> Float[Array, "*n"]:
+    """Mean rate of random commands per phase (taxi, climb, cruise, descent, taxi; -1 → 0) [1/s]."""
+    rates = jnp.asarray(
+        [c.event_rate_ground_per_s, c.event_rate_climb_per_s, c.event_rate_cruise_per_s,
+         c.event_rate_descent_per_s, c.event_rate_ground_per_s, 0.0],
+        dtype=dtype,
+    )
+    return rates[jnp.where(phase < 0, 5, phase)]
+
+
+def _poisson_truncated(u, lam, m: int):
+    """Inverse-CDF Poisson(λ) count truncated at m, from one uniform u (cheap and exact below m)."""
+    term = jnp.exp(-lam)
+    cdf = term
+    count = jnp.zeros(jnp.shape(u), jnp.int32)
+    for j in range(m):
+        count = count + (u > cdf).astype(jnp.int32)
+        term = term * lam / (j + 1)
+        cdf = cdf + term
+    return count
+
+
+def sample_events(
+    event_key, sample_index: Int[Array, ""], t0_s, rate_per_s, dt_s: float, c: CommandSettings
+) -> CommandEvents:
+    """Random command events starting in one usage-track sample [t0, t0 + dt).
+
+    **Arguments:** ``event_key`` the flight's event key; ``sample_index`` i (the key is
+    ``fold_in(event_key, i)``); ``t0_s`` sample start [s]; ``rate_per_s`` Poisson rate λ [1/s];
+    ``dt_s`` usage sample interval [s].
+
+    **Returns:** `CommandEvents` with ``max_events_per_sample`` slots ``(M,)``.
+    """
+    m = c.max_events_per_sample
+    dtype = jnp.result_type(t0_s)
+    k = jax.random.fold_in(event_key, sample_index)
+    k_n, k_t, k_l, k_s, k_a, k_d = jax.random.split(k, 6)
+    n = _poisson_truncated(jax.random.uniform(k_n, (), dtype), rate_per_s * dt_s, m)
+    active = jnp.arange(m, dtype=jnp.int32) < n
+    onset = t0_s + dt_s * jax.random.uniform(k_t, (m,), dtype)
+    large = jax.random.bernoulli(k_l, c.large_fraction, (m,))
+    sign = jnp.where(jax.random.bernoulli(k_s, 0.5, (m,)), 1.0, -1.0).astype(dtype)
+    ua, ud = jax.random.uniform(k_a, (m,), dtype), jax.random.uniform(k_d, (m,), dtype)
+    small_amp = jnp.minimum(-c.small_amplitude_m * jnp.log1p(-ua), c.small_amplitude_max_m)
+    large_amp = c.large_amplitude_min_m + (c.large_amplitude_max_m - c.large_amplitude_min_m) * ua
+    small_dur = c.small_duration_min_s + (c.small_duration_max_s - c.small_duration_min_s) * ud
+    large_dur = c.large_duration_min_s + (c.large_duration_max_s - c.large_duration_min_s) * ud
+    return CommandEvents(
+        onset_s=onset,
+        amplitude_m=sign * jnp.where(large, large_amp, small_amp),
+        duration_s=jnp.where(large, large_dur, small_dur),
+        large=large & active,
+        active=active,
+    )
+
+
+def pulse(t_rel_s: Float[Array, "*n"], duration_s, edge_fraction: float) -> Float[Array, "*n"]:
+    """Unit command pulse of a given duration with raised-cosine rise and fall [-].
+
+    p(t) = ½(1 - cos(π t/r)) for 0 ≤ t < r, 1 up to d - r, ½(1 - cos(π (d - t)/r)) down to d, else 0,
+    with r = ``edge_fraction`` · d; t measured from the onset [s].
+    """
+    r = edge_fraction * duration_s
+    up = 0.5 * (1.0 - jnp.cos(jnp.pi * jnp.clip(t_rel_s / r, 0.0, 1.0)))
+    down = 0.5 * (1.0 - jnp.cos(jnp.pi * jnp.clip((duration_s - t_rel_s) / r, 0.0, 1.0)))
+    return jnp.minimum(up, down)
+
+
+def sum_pulses(t_s: Float[Array, " T"], events: CommandEvents, edge_fraction: float) -> Float[Array, " T"]:
+    """Σ_e A_e p(t - t_e) over event slots (flattened), memory O(T) (a scan over slots) [m]."""
+    flat = jax.tree.map(lambda a: a.reshape(-1), events)
+
+    def body(acc, e):
+        amp = jnp.where(e.active, e.amplitude_m, 0.0)
+        return acc + amp * pulse(t_s - e.onset_s, e.duration_s, edge_fraction), None
+
+    out, _ = jax.lax.scan(body, jnp.zeros_like(t_s), flat)
+    return out
+
+
+def basic_events(
+    t_takeoff_s, t_toc_s, t_tod_s, t_landing_s, c: CommandSettings
+) -> CommandEvents:
+    """Events of the basic sequence x_b (rotation, flare, turns), ``(2 + 4 n_turns,)``.
+
+    Turns sit at the centres of n equal slots of climb and of descent; each is a roll-in pulse of
+    sign (-1)^j and a roll-out pulse of the opposite sign ``TURN_HOLD_S`` later.
+    """
+    n = c.turns_per_climb_descent
+    dtype = jnp.result_type(t_takeoff_s)
+    onsets = [t_takeoff_s - 0.5 * c.rotation_duration_s, t_landing_s - 1.5 * c.rotation_duration_s]
+    amps = [c.rotation_amplitude_m, 0.6 * c.rotation_amplitude_m]
+    durs = [c.rotation_duration_s, c.rotation_duration_s]
+    for t0, t1 in ((t_takeoff_s, t_toc_s), (t_tod_s, t_landing_s)):
+        for j in range(n):
+            tc = t0 + (t1 - t0) * (j + 0.5) / n - 0.5 * TURN_HOLD_S
+            s = 1.0 if j % 2 == 0 else -1.0
+            onsets += [tc, tc + TURN_HOLD_S]
+            amps += [s * c.turn_amplitude_m, -s * c.turn_amplitude_m]
+            durs += [c.turn_duration_s, c.turn_duration_s]
+    k = len(onsets)
+    return CommandEvents(
+        onset_s=jnp.stack([jnp.asarray(o, dtype) for o in onsets]),
+        amplitude_m=jnp.asarray(amps, dtype),
+        duration_s=jnp.asarray(durs, dtype),
+        large=jnp.ones((k,), bool),
+        active=jnp.ones((k,), bool),
+    )
+
+
+def trim_command(phase: Int[Array, "*n"], c: CommandSettings, dtype=None) -> Float[Array, "*n"]:
+    """Phase trim level of the basic sequence (0 on ground and in padding) [m]."""
+    levels = jnp.asarray([0.0, c.trim_climb_m, c.trim_cruise_m, c.trim_descent_m, 0.0, 0.0], dtype=dtype)
+    return levels[jnp.where(phase < 0, 5, phase)]
+
+
+def basic_command(t_s: Float[Array, " T"], phase: Int[Array, " T"], basic: CommandEvents, c: CommandSettings):
+    """Basic sequence x_b(t) = trim(phase) + Σ rotation/flare/turn pulses [m]."""
+    return trim_command(phase, c, t_s.dtype) + sum_pulses(t_s, basic, c.edge_fraction)
+
+
+def gust_command(
+    gust_incidence_rad: Float[Array, " T"], dt_s: float, c: CommandSettings, lever_arm_m: float, y0=None
+) -> Float[Array, " T"]:
+    """FCC response to gusts x_l = -G r_h LPF(w_g/V), exact first-order lag ``fcc_lag_s`` [m].
+
+    **Arguments:** ``gust_incidence_rad`` w_g/V per sample ``(T,)`` [rad]; ``dt_s`` sample interval
+    [s]; ``y0`` initial filter output [rad] (defaults to the first input: no start transient).
+    """
+    e = math.exp(-dt_s / c.fcc_lag_s)
+    y0 = gust_incidence_rad[0] if y0 is None else y0
+
+    def body(y, u):
+        y_next = e * y + (1.0 - e) * u
+        return y_next, y
+
+    _, y = jax.lax.scan(body, y0, gust_incidence_rad)
+    return -c.fcc_gust_gain * lever_arm_m * y
+
+
+def limit_command(x_target: Float[Array, " T"], dt_s: float, c: CommandSettings) -> Float[Array, " T"]:
+    """Rate limit (``rate_limit_m_per_s``) then clip to [stroke_min + margin, stroke_max - margin] [m]."""
+    lo, hi = c.stroke_min_m + c.stroke_margin_m, c.stroke_max_m - c.stroke_margin_m
+    step = c.rate_limit_m_per_s * dt_s
+    x0 = jnp.clip(x_target[0], lo, hi)
+
+    def body(x, xt):
+        x_next = jnp.clip(x + jnp.clip(xt - x, -step, step), lo, hi)
+        return x_next, x_next
+
+    _, x = jax.lax.scan(body, x0, x_target[1:])
+    return jnp.concatenate([x0[None], x])

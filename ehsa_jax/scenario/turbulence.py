@@ -1,0 +1,258 @@
+"""Dryden continuous turbulence after MIL-F-8785C: intensities, scale lengths, exact sampling, loads.
+
+**Spectra** (one-sided, temporal frequency ω [rad/s], σ² = ∫_0^∞ Φ dω, τ = L/V):
+
+$$\\Phi_u(\\omega) = \\sigma_u^2 \\frac{2 L_u}{\\pi V} \\frac{1}{1 + (\\tau_u \\omega)^2}, \\qquad
+  \\Phi_{v,w}(\\omega) = \\sigma^2 \\frac{L}{\\pi V} \\frac{1 + 3 (\\tau \\omega)^2}{(1 + (\\tau \\omega)^2)^2}$$
+
+produced by the forming filters H_u = σ_u sqrt(2τ_u/π)/(1 + τ_u s) and
+H_{v,w} = σ sqrt(τ/π)(1 + √3 τ s)/(1 + τ s)² driven by white noise of intensity π (PHYSICS §1.11).
+
+**State.** Each filter state is kept *normalised* to unit stationary covariance, so that the output
+is the intensity times a fixed row vector and a change of σ, L or V along the flight never leaves
+the state off its stationary law:
+- u: z_u = x/σ_u (first order), u_g = σ_u z_u.
+- v, w: with x₁ = w_in/(1+τs)² and x₂ = ẋ₁ (stationary variances π/(4τ) and π/(4τ³), uncorrelated),
+  z₁ = x₁/sqrt(π/(4τ)), z₂ = τ x₂/sqrt(π/(4τ)); then w_g = (σ/2)(z₁ + √3 z₂).
+The state vector is ``z = [z_u, z_v1, z_v2, z_w1, z_w2]`` ``(5,)`` [-].
+
+**Exact discrete update** over a step T with a = T/τ (the exact discretisation of the linear SDE,
+i.e. the sampled process has exactly the continuous-time law; no Euler step):
+- first order: z' = e^{-a} z + sqrt(1 - e^{-2a}) η.
+- second order: z' = Φ z + chol(Q) η, Φ = e^{-a} [[1+a, a], [-a, 1-a]], Q = I - Φ Φᵀ =
+  [[1 - e^{-2a}(1+2a+2a²), 2a²e^{-2a}], [2a²e^{-2a}, 1 - e^{-2a}(1-2a+2a²)]].
+  Q₁₁ ~ 4a³/3 for small a, so it is evaluated as e^{-2a} Σ_{n≥3} (2a)^n/n! (no cancellation at
+  1 kHz, where a ~ 5e-4).
+
+**Intensities and scale lengths** (h in ft inside the standard's formulas, results in SI):
+- h < 1000 ft: L_w = h, L_u = L_v = h/(0.177 + 0.000823h)^{1.2}; σ_w = 0.1 W₂₀,
+  σ_u = σ_v = σ_w/(0.177 + 0.000823h)^{0.4}; W₂₀ = 15/30/45 kt for light/moderate/severe.
+- h > 2000 ft: L = 1750 ft for all components; σ_u = σ_v = σ_w from the probability-of-exceedance
+  table (MIL-F-8785C Fig. 7), rows 1e-2 (light), 1e-3 (moderate), 1e-5 (severe), linear in h.
+- 1000–2000 ft: linear interpolation of σ and L between the values at 1000 ft and at 2000 ft.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+FT = 0.3048  # [m/ft]
+KT = 0.514444  # [(m/s)/kt]
+
+POE_ALTITUDE_FT = (500.0, 1750.0, 3750.0, 7500.0, 15000.0, 25000.0, 35000.0, 45000.0, 55000.0, 65000.0, 75000.0, 80000.0)
+"""Altitudes of the MIL-F-8785C probability-of-exceedance table [ft]."""
+POE_SIGMA_FT_PER_S = (
+    (6.6, 6.9, 7.4, 6.7, 4.6, 2.7, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0),  # 1e-2, light
+    (8.6, 9.6, 10.6, 10.1, 8.0, 6.6, 5.0, 4.2, 2.7, 0.0, 0.0, 0.0),  # 1e-3, moderate
+    (15.6, 17.6, 23.0, 23.6, 22.1, 20.0, 16.0, 15.1, 12.1, 7.9, 6.2, 5.1),  # 1e-5, severe
+)
+"""RMS turbulence intensity σ_u = σ_v = σ_w above 2000 ft, per severity (light, moderate, severe) [ft/s]."""
+W20_KT = (15.0, 30.0, 45.0)
+"""Wind speed at 20 ft defining the low-altitude intensity, per severity [kt]."""
+L_HIGH_FT = 1750.0
+"""Scale length of all components above 2000 ft [ft]."""
+
+_SQRT3 = math.sqrt(3.0)
+
+
+def _low_altitude(h_ft, w20):
+    """σ (u, v, w) [m/s] and L (u, v, w) [m] of the low-altitude model, h clipped to < 1000 ft."""
+    c = 0.177 + 0.000823 * h_ft
+    sigma_w = 0.1 * w20
+    sigma_uv = sigma_w / c**0.4
+    l_uv = h_ft / c**1.2 * FT
+    l_w = h_ft * FT
+    return (sigma_uv, sigma_uv, sigma_w), (l_uv, l_uv, l_w)
+
+
+def low_altitude_parameters(altitude_m, w20_m_per_s) -> tuple[Float[Array, "*b 3"], Float[Array, "*b 3"]]:
+    """σ [m/s] and L [m] of (u, v, w) of the low-altitude model for a given wind W₂₀ at 20 ft.
+
+    Used on ground, where the frozen turbulence field is carried past the aircraft by the wind
+    (V = wind speed) and W₂₀ is the measured wind; ``altitude_m`` is clipped to [1 m, 1000 ft].
+    """
+    h_ft = jnp.clip(jnp.asarray(altitude_m) / FT, 1.0 / FT, 1000.0)
+    s, ell = _low_altitude(h_ft, jnp.asarray(w20_m_per_s, h_ft.dtype))
+    return jnp.stack(s, -1), jnp.stack(ell, -1)
+
+
+def _high_altitude(h_ft, severity):
+    alt = jnp.asarray(POE_ALTITUDE_FT, dtype=h_ft.dtype)
+    rows = jnp.stack([jnp.interp(h_ft, alt, jnp.asarray(r, dtype=h_ft.dtype)) for r in POE_SIGMA_FT_PER_S], -1)
+    sigma = jnp.take_along_axis(rows, severity[..., None], axis=-1)[..., 0] * FT
+    ell = jnp.full_like(h_ft, L_HIGH_FT * FT)
+    return (sigma, sigma, sigma), (ell, ell, ell)
+
+
+def dryden_parameters(
+    altitude_m: Float[Array, "*b"], severity: Int[Array, "*b"] | int, *, min_altitude_m: float = 3.048
+) -> tuple[Float[Array, "*b 3"], Float[Array, "*b 3"]]:
+    """RMS intensities σ and scale lengths L of the (u, v, w) gusts at an altitude, MIL-F-8785C.
+
+    **Arguments:**
+    - ``altitude_m``: altitude above ground, any shape ``*b`` [m]; floored at ``min_altitude_m``.
+    - ``severity``: 0 light, 1 moderate, 2 severe (broadcast against ``altitude_m``).
+
+    **Returns:** ``(sigma, length)``, each ``(*b, 3)`` for (u, v, w): σ [m/s], L [m].
+    """
+    h_ft = jnp.maximum(jnp.asarray(altitude_m), min_altitude_m) / FT
+    severity = jnp.broadcast_to(jnp.asarray(severity, dtype=jnp.int32), h_ft.shape)
+    w20 = jnp.asarray(W20_KT, dtype=h_ft.dtype)[severity] * KT
+    s_lo, l_lo = _low_altitude(jnp.minimum(h_ft, 1000.0), w20)
+    s_1k, l_1k = _low_altitude(jnp.full_like(h_ft, 1000.0), w20)
+    s_hi, l_hi = _high_altitude(jnp.maximum(h_ft, 2000.0), severity)
+    s_2k, l_2k = _high_altitude(jnp.full_like(h_ft, 2000.0), severity)
+    frac = jnp.clip((h_ft - 1000.0) / 1000.0, 0.0, 1.0)
+
+    def pick(lo, a1k, a2k, hi):
+        mid = a1k + frac * (a2k - a1k)
+        return jnp.where(h_ft < 1000.0, lo, jnp.where(h_ft > 2000.0, hi, mid))
+
+    sigma = jnp.stack([pick(*v) for v in zip(s_lo, s_1k, s_2k, s_hi)], axis=-1)
+    length = jnp.stack([pick(*v) for v in zip(l_lo, l_1k, l_2k, l_hi)], axis=-1)
+    return sigma, length
+
+
+def dryden_psd(
+    omega: Float[Array, " n"], sigma: float, length_m: float, airspeed_m_per_s: float, component: str
+) -> Float[Array, " n"]:
+    """Analytic one-sided Dryden PSD Φ(ω) of one component [(m/s)²/(rad/s)], σ² = ∫_0^∞ Φ dω.
+
+    **Arguments:** ``omega`` temporal frequency [rad/s]; ``sigma`` [m/s]; ``length_m`` [m];
+    ``airspeed_m_per_s`` [m/s]; ``component`` ``"u"`` (first order) or ``"v"``/``"w"`` (second order).
+    """
+    tau = length_m / airspeed_m_per_s
+    x2 = (tau * omega) ** 2
+    if component == "u":
+        return sigma**2 * 2.0 * tau / jnp.pi / (1.0 + x2)
+    if component in ("v", "w"):
+        return sigma**2 * tau / jnp.pi * (1.0 + 3.0 * x2) / (1.0 + x2) ** 2
+    raise ValueError(f"unknown Dryden component {component!r}, allowed: u, v, w")
+
+
+def _tail3_exp(x):
+    """e^x - 1 - x - x²/2 without cancellation for small x (series below 1, exact above)."""
+    series = jnp.zeros_like(x)
+    term = x**3 / 6.0
+    for n in range(4, 16):
+        series = series + term
+        term = term * x / n
+    safe = jnp.maximum(x, 1.0)
+    exact = jnp.expm1(safe) - safe - 0.5 * safe**2
+    return jnp.where(x < 1.0, series, exact)
+
+
+def second_order_transition(a: Float[Array, "*b"]) -> tuple[Float[Array, "*b 2 2"], Float[Array, "*b 2 2"]]:
+    """Exact transition Φ and Cholesky factor of Q = I - ΦΦᵀ of the normalised v/w Dryden state.
+
+    **Arguments:** ``a = T/τ`` (step over filter time constant), any shape [-].
+
+    **Returns:** ``(Phi, chol_Q)``, each ``(*b, 2, 2)``: z' = Φ z + chol_Q η, η ~ N(0, I).
+    """
+    e = jnp.exp(-a)
+    e2 = e * e
+    phi = jnp.stack([jnp.stack([e * (1 + a), e * a], -1), jnp.stack([-e * a, e * (1 - a)], -1)], -2)
+    q11 = e2 * _tail3_exp(2.0 * a)
+    q12 = 2.0 * a * a * e2
+    q22 = -jnp.expm1(-2.0 * a) + e2 * (2.0 * a - 2.0 * a * a)
+    l11 = jnp.sqrt(q11)
+    l21 = q12 / jnp.where(l11 > 0, l11, 1.0)
+    l22 = jnp.sqrt(jnp.maximum(q22 - l21 * l21, 0.0))
+    zero = jnp.zeros_like(a)
+    chol = jnp.stack([jnp.stack([l11, zero], -1), jnp.stack([l21, l22], -1)], -2)
+    return phi, chol
+
+
+def dryden_init(key, dtype=None) -> Float[Array, " 5"]:
+    """A draw of the normalised Dryden state from its stationary law N(0, I), ``(5,)`` [-]."""
+    return jax.random.normal(key, (5,), dtype=dtype)
+
+
+def dryden_output(z: Float[Array, "*b 5"], sigma: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
+    """Gust velocities (u_g, v_g, w_g) [m/s] of the normalised state and the intensities σ [m/s]."""
+    unit = jnp.stack([z[..., 0], 0.5 * (z[..., 1] + _SQRT3 * z[..., 2]), 0.5 * (z[..., 3] + _SQRT3 * z[..., 4])], -1)
+    return sigma * unit
+
+
+def dryden_update(
+    z: Float[Array, " 5"], eta: Float[Array, " 5"], length_m: Float[Array, " 3"], airspeed_m_per_s, dt: float
+) -> Float[Array, " 5"]:
+    """One exact step of the normalised Dryden state over ``dt`` [s] at airspeed V [m/s].
+
+    **Arguments:** ``z`` the state ``(5,)``; ``eta`` standard normal ``(5,)``; ``length_m`` L of
+    (u, v, w) ``(3,)`` [m]; ``airspeed_m_per_s`` V (floored at 0.1 m/s); ``dt`` [s].
+    """
+    a = dt * jnp.maximum(airspeed_m_per_s, 0.1) / length_m  # T/τ per component
+    au = a[0]
+    zu = jnp.exp(-au) * z[0] + jnp.sqrt(-jnp.expm1(-2.0 * au)) * eta[0]
+    phi, chol = second_order_transition(a[1:])
+    zv = phi[0] @ z[1:3] + chol[0] @ eta[1:3]
+    zw = phi[1] @ z[3:5] + chol[1] @ eta[3:5]
+    return jnp.concatenate([zu[None], zv, zw])
+
+
+def dryden_series(
+    key,
+    airspeed_m_per_s: Float[Array, " n"],
+    altitude_m: Float[Array, " n"],
+    severity: Int[Array, ""] | int,
+    dt: float,
+    z0: Float[Array, " 5"] | None = None,
+    *,
+    min_altitude_m: float = 3.048,
+) -> tuple[Float[Array, "n 3"], Float[Array, "n 5"]]:
+    """Sample Dryden gusts along a trajectory sampled every ``dt`` [s], exactly (see module doc).
+
+    **Arguments:**
+    - ``key``: PRNG key; ``airspeed_m_per_s`` V and ``altitude_m`` h per sample, ``(n,)``.
+    - ``severity``: 0 light, 1 moderate, 2 severe; ``dt``: sample interval [s].
+    - ``z0``: normalised state at sample 0 ``(5,)``; drawn from the stationary law when omitted.
+
+    **Returns:** ``(gust, z)``: gust velocities (u_g, v_g, w_g) ``(n, 3)`` [m/s] and the
+    normalised states ``(n, 5)``, with ``gust[k]`` the output of ``z[k]``.
+    """
+    sigma, length = dryden_parameters(altitude_m, severity, min_altitude_m=min_altitude_m)
+    return dryden_sample(key, airspeed_m_per_s, sigma, length, dt, z0)
+
+
+def dryden_sample(
+    key,
+    airspeed_m_per_s: Float[Array, " n"],
+    sigma: Float[Array, "n 3"],
+    length_m: Float[Array, "n 3"],
+    dt: float,
+    z0: Float[Array, " 5"] | None = None,
+) -> tuple[Float[Array, "n 3"], Float[Array, "n 5"]]:
+    """`dryden_series` with given intensities σ ``(n, 3)`` [m/s] and scale lengths L ``(n, 3)`` [m]."""
+    k0, kw = jax.random.split(key)
+    dtype = jnp.result_type(airspeed_m_per_s)
+    z0 = dryden_init(k0, dtype) if z0 is None else z0
+    length = length_m
+    eta = jax.random.normal(kw, (airspeed_m_per_s.shape[0], 5), dtype=dtype)
+
+    def body(z, inp):
+        ell, v, e = inp
+        return dryden_update(z, e, ell, v, dt), z
+
+    _, zs = jax.lax.scan(body, z0, (length, airspeed_m_per_s, eta))
+    return dryden_output(zs, sigma), zs
+
+
+def gust_force(
+    gust_m_per_s: Float[Array, "*b"],
+    airspeed_m_per_s: Float[Array, "*b"],
+    k_load_n_per_m: Float[Array, "*b"],
+    lever_arm_m: float,
+    alpha_to_delta_ratio: float,
+) -> Float[Array, "*b"]:
+    """Gust load at the rod line, F_d = k_L r_h (C_hα/C_hδ) (w_g/V) [N] (PHYSICS §1.10).
+
+    From H = q̄ S c (C_h0 + C_hα α + C_hδ δ) with Δα = w_g/V and k_L = -q̄ S c C_hδ / r_h²:
+    F_d = -q̄ S c C_hα (w_g/V)/r_h = k_L r_h (C_hα/C_hδ)(w_g/V). Zero where V ≈ 0 (ground).
+    """
+    v = jnp.maximum(airspeed_m_per_s, 1.0)
+    return jnp.where(airspeed_m_per_s > 1.0, k_load_n_per_m * lever_arm_m * alpha_to_delta_ratio * gust_m_per_s / v, 0.0)

@@ -1,0 +1,83 @@
+"""Dataset (HDF5, N-CMAPSS layout) and checkpoint (orbax) round trips."""
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ehsa_jax import io
+
+
+def _rows(rng, n=120):
+    W = rng.normal(size=(n, len(io.W_VARS)))
+    X_s = rng.normal(size=(n, 3))
+    X_v = rng.normal(size=(n, 2))
+    T = rng.uniform(size=(n, 4))
+    Y = rng.uniform(0, 5000, size=(n,))
+    unit = np.repeat(np.arange(1, 7), n // 6).astype(np.float64)
+    A = np.stack([unit, 1 + (np.arange(n) % 2), np.arange(n) // 4, np.ones(n), np.ones(n), np.arange(n) % 8,
+                  np.linspace(0, 10, n)], axis=1)
+    return W, X_s, X_v, T, Y, A
+
+
+def test_dataset_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    W, X_s, X_v, T, Y, A = _rows(rng)
+    flights = {"unit": np.arange(12) // 2, "flight": np.arange(12) % 2, "air_time_h": rng.uniform(3, 7, 12)}
+    ds = io.make_dataset(W, X_s, X_v, T, Y, A, test_units=[2, 5], X_s_var=("lvdt_1_m", "i_sv_1_a", "mech_gain"),
+                         X_v_var=("p1_1_pa", "f_rod_1_n"), flights=flights,
+                         raw={"windows": rng.normal(size=(3, 50, 2))}, attrs={"seed": 7, "config": "[scenario]"})
+    assert set(np.unique(ds.column("test", "A", "unit"))) == {2.0, 5.0}
+    assert 2.0 not in ds.column("dev", "A", "unit")
+    assert ds.dev.n_rows + ds.test.n_rows == W.shape[0]
+    assert ds.dev.Y.shape == (ds.dev.n_rows, 1)
+    path = tmp_path / "fleet.h5"
+    io.write_dataset(path, ds)
+    back = io.read_dataset(path)
+    assert io.datasets_equal(ds, back)
+    np.testing.assert_array_equal(back.test.X_s, ds.test.X_s)
+    assert back.attrs == {"seed": 7, "config": "[scenario]"}
+    # the N-CMAPSS loader idiom reads it unchanged
+    with h5py.File(path, "r") as hdf:
+        W_dev = np.array(hdf.get("W_dev"))
+        A_var = np.array(hdf.get("A_var"))
+        A_var = list(np.array(A_var, dtype="U20"))
+    np.testing.assert_array_equal(W_dev, ds.dev.W)
+    assert A_var == list(io.A_VARS)
+
+
+def test_dataset_rejects_bad_shapes_and_names(tmp_path):
+    rng = np.random.default_rng(1)
+    W, X_s, X_v, T, Y, A = _rows(rng)
+    with pytest.raises(ValueError, match="X_s_dev has shape"):
+        io.make_dataset(W, X_s, X_v, T, Y, A, test_units=[1], X_s_var=("a", "b"), X_v_var=("c", "d"))
+    with pytest.raises(ValueError, match="1 to 20 ASCII characters"):
+        io.make_dataset(W, X_s, X_v, T, Y, A, test_units=[1], X_s_var=("a", "b", "x" * 21), X_v_var=("c", "d"))
+    with pytest.raises(ValueError, match="different row counts"):
+        io.make_dataset(W, X_s[:-1], X_v, T, Y, A, test_units=[1], X_s_var=("a", "b", "c"), X_v_var=("c", "d"))
+
+
+def test_checkpoint_round_trip(tmp_path, getkey):
+    path = tmp_path / "ckpt"
+    assert io.latest_step(path) is None
+    with pytest.raises(FileNotFoundError):
+        io.restore_checkpoint(path, {"a": jnp.zeros(2)})
+    state = {
+        "key": jax.random.split(getkey(), 10),  # typed keys, one per aircraft
+        "flight_index": jnp.asarray(17, jnp.int32),
+        "fault": {"crack_m": jnp.linspace(0.0, 1e-4, 10), "backlash_m": jnp.full((10,), 2e-5)},
+    }
+    io.save_checkpoint(path, 17, state)
+    later = jax.tree.map(lambda x: x, state) | {"flight_index": jnp.asarray(18, jnp.int32)}
+    io.save_checkpoint(path, 18, later)
+    assert io.latest_step(path) == 18
+    like = jax.tree.map(lambda x: x, state)
+    back = io.restore_checkpoint(path, like, step=17)
+    assert jax.dtypes.issubdtype(back["key"].dtype, jax.dtypes.prng_key)
+    np.testing.assert_array_equal(jax.random.key_data(back["key"]), jax.random.key_data(state["key"]))
+    assert int(back["flight_index"]) == 17
+    np.testing.assert_array_equal(back["fault"]["crack_m"], state["fault"]["crack_m"])
+    # the restored keys draw the same numbers as the saved ones
+    np.testing.assert_array_equal(jax.random.uniform(back["key"][3], (4,)), jax.random.uniform(state["key"][3], (4,)))
+    assert int(io.restore_checkpoint(path, like)["flight_index"]) == 18

@@ -1,0 +1,135 @@
+"""Dryden turbulence (MIL-F-8785C): parameters, exact discretisation, variance and PSD."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.signal
+
+from ehsa_jax.scenario import turbulence as tb
+
+FT = 0.3048
+
+
+def test_parameters_match_mil_f_8785c():
+    # above 2000 ft: POE table, L = 1750 ft for all three components
+    h = jnp.asarray([35000.0 * FT, 15000.0 * FT, 7500.0 * FT])
+    for sev, row in zip(range(3), ([0.4, 4.6, 6.7], [5.0, 8.0, 10.1], [16.0, 22.1, 23.6])):
+        sigma, length = tb.dryden_parameters(h, sev)
+        np.testing.assert_allclose(sigma, np.asarray(row)[:, None] * FT * np.ones((1, 3)), rtol=1e-12)
+        np.testing.assert_allclose(length, 1750.0 * FT, rtol=1e-12)
+    # low altitude, 500 ft, moderate (W20 = 30 kt): closed forms of the standard
+    sigma, length = tb.dryden_parameters(jnp.asarray(500.0 * FT), 1)
+    c = 0.177 + 0.000823 * 500.0
+    sw = 0.1 * 30.0 * tb.KT
+    np.testing.assert_allclose(sigma, [sw / c**0.4, sw / c**0.4, sw], rtol=1e-12)
+    np.testing.assert_allclose(length, np.asarray([500.0 / c**1.2, 500.0 / c**1.2, 500.0]) * FT, rtol=1e-12)
+
+
+def test_parameters_continuous_through_transition():
+    h = jnp.linspace(900.0, 2100.0, 1201) * FT
+    for sev in range(3):
+        sigma, length = tb.dryden_parameters(h, sev)
+        # linear interpolation between 1000 and 2000 ft: no jumps larger than one grid step of slope
+        for a in (sigma, length):
+            jumps = np.abs(np.diff(np.asarray(a), axis=0))
+            assert jumps.max() < 0.01 * np.abs(np.asarray(a)).max()
+        mid = tb.dryden_parameters(jnp.asarray(1500.0 * FT), sev)[0]
+        lo = tb.dryden_parameters(jnp.asarray(1000.0 * FT), sev)[0]
+        hi = tb.dryden_parameters(jnp.asarray(2000.0 * FT), sev)[0]
+        np.testing.assert_allclose(mid, 0.5 * (lo + hi), rtol=1e-12)
+
+
+@pytest.mark.parametrize("a", [1e-5, 1e-3, 0.05, 0.3, 0.99, 1.01, 3.0])
+def test_second_order_transition_is_exact(a):
+    # reference: expm of the normalised state matrix and Van Loan's integral for Q
+    tau = 1.0
+    A = np.array([[0.0, 1.0], [-1.0 / tau**2, -2.0 / tau]])
+    B = np.array([[0.0], [1.0 / tau**2]])
+    D = np.diag([1.0, tau])  # z = c^{-1} D x, c = sqrt(pi/(4 tau))
+    c = np.sqrt(np.pi / (4.0 * tau))
+    Az = D @ A @ np.linalg.inv(D)
+    Bz = D @ B / c
+    T = a * tau
+    M = np.block([[-Az, np.pi * Bz @ Bz.T], [np.zeros((2, 2)), Az.T]]) * T
+    E = scipy.linalg.expm(M)
+    phi_ref = E[2:, 2:].T
+    q_ref = phi_ref @ E[:2, 2:]
+    phi, chol = tb.second_order_transition(jnp.asarray(a))
+    np.testing.assert_allclose(phi, phi_ref, rtol=1e-10, atol=1e-14)
+    q = np.asarray(chol @ chol.T)
+    np.testing.assert_allclose(q, q_ref, rtol=1e-7, atol=1e-15)
+    # the normalised state keeps unit covariance
+    np.testing.assert_allclose(np.asarray(phi @ phi.T) + q, np.eye(2), atol=1e-12)
+
+
+def _long_series(key, v, h, sev, dt, n, n_seq):
+    vv = jnp.full((n,), v)
+    hh = jnp.full((n,), h)
+    f = jax.jit(jax.vmap(lambda k: tb.dryden_series(k, vv, hh, sev, dt)[0]))
+    return np.asarray(f(jax.random.split(key, n_seq)))
+
+
+def test_variance_and_psd_match_analytic():
+    v, h, sev, dt = 200.0, 20000.0 * FT, 2, 0.05
+    sigma, length = (np.asarray(a) for a in tb.dryden_parameters(jnp.asarray(h), sev))
+    gust = _long_series(jax.random.key(7), v, h, sev, dt, 8192, 64)  # (64, 8192, 3)
+    fs = 1.0 / dt
+    for j, comp in enumerate("uvw"):
+        var = gust[..., j].var()
+        assert abs(var / sigma[j] ** 2 - 1.0) < 0.10, (comp, var, sigma[j] ** 2)
+        f, p = scipy.signal.welch(gust[..., j], fs=fs, nperseg=2048, axis=-1)
+        p = p.mean(axis=0)
+        ref = 2.0 * np.pi * np.asarray(tb.dryden_psd(jnp.asarray(2 * np.pi * f), sigma[j], length[j], v, comp))
+        edges = np.geomspace(0.06, 2.0, 7)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            m = (f >= lo) & (f < hi)
+            ratio = p[m].mean() / ref[m].mean()
+            assert abs(ratio - 1.0) < 0.10, (comp, lo, hi, ratio)
+
+
+def test_psd_at_controller_rate_and_low_altitude():
+    # 1 kHz (a = T/tau ~ 1e-3..1e-2: the small-a series path), 30 ft: short low-altitude scales
+    v, h, sev, dt = 80.0, 30.0 * FT, 1, 1e-3
+    sigma, length = (np.asarray(a) for a in tb.dryden_parameters(jnp.asarray(h), sev))
+    gust = _long_series(jax.random.key(11), v, h, sev, dt, 65536, 32)
+    nper = 16384
+    df = 1.0 / (nper * dt)
+    for j, comp in enumerate("uvw"):
+        assert abs(gust[..., j].var() / sigma[j] ** 2 - 1.0) < 0.10, comp
+        f, p = scipy.signal.welch(gust[..., j], fs=1.0 / dt, nperseg=nper, axis=-1)
+        p = p.mean(axis=0)
+        ref = 2.0 * np.pi * np.asarray(tb.dryden_psd(jnp.asarray(2 * np.pi * f), sigma[j], length[j], v, comp))
+        f_c = 1.0 / (2.0 * np.pi * length[j] / v)
+        edges = np.geomspace(max(0.3 * f_c, 8 * df), 30.0 * f_c, 6)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            m = (f >= lo) & (f < hi)
+            assert m.sum() >= 5
+            assert abs(p[m].mean() / ref[m].mean() - 1.0) < 0.10, (comp, lo, hi)
+
+
+def test_analytic_psd_integrates_to_variance():
+    w = jnp.asarray(np.geomspace(1e-6, 1e6, 200001))
+    for comp in "uvw":
+        phi = np.asarray(tb.dryden_psd(w, 2.0, 300.0, 150.0, comp))
+        assert abs(np.trapezoid(phi, np.asarray(w)) / 4.0 - 1.0) < 1e-3
+    with pytest.raises(ValueError, match="unknown Dryden component 'x'"):
+        tb.dryden_psd(w, 1.0, 1.0, 1.0, "x")
+
+
+def test_jit_matches_eager_and_state_continues(getkey):
+    key = getkey()
+    v = jnp.full((200,), 150.0)
+    h = jnp.linspace(100.0, 3000.0, 200)
+    g1, z1 = tb.dryden_series(key, v, h, 1, 0.1)
+    g2, z2 = jax.jit(lambda k: tb.dryden_series(k, v, h, 1, 0.1))(key)
+    np.testing.assert_allclose(g1, g2, rtol=1e-12, atol=1e-12)
+    # restarting from a stored state gives the stored output at that sample
+    g3, _ = tb.dryden_series(getkey(), v[50:], h[50:], 1, 0.1, z0=z1[50])
+    np.testing.assert_allclose(g3[0], g1[50], rtol=1e-12)
+
+
+def test_gust_force_formula():
+    f = tb.gust_force(jnp.asarray([2.0, 2.0]), jnp.asarray([200.0, 0.0]), jnp.asarray([1.3e6, 1.3e6]), 0.155, 0.4)
+    np.testing.assert_allclose(f, [1.3e6 * 0.155 * 0.4 * 2.0 / 200.0, 0.0])
