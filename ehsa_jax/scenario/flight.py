@@ -100,10 +100,10 @@ class FlightPlan(eqx.Module):
 
     @property
     def phase_durations_s(self) -> Float[Array, " 5"]:
-        """Durations of taxi-out, climb, cruise, descent, taxi-in [s]."""
+        """Durations of taxi-out, climb, cruise, descent, taxi-in, ``(..., 5)`` [s] (works on batched plans)."""
         edges = jnp.stack([jnp.zeros_like(self.t_end_s), self.t_takeoff_s, self.t_top_of_climb_s,
-                           self.t_top_of_descent_s, self.t_landing_s, self.t_end_s])
-        return jnp.diff(edges)
+                           self.t_top_of_descent_s, self.t_landing_s, self.t_end_s], axis=-1)
+        return jnp.diff(edges, axis=-1)
 
 
 class UsageTrack(eqx.Module):
@@ -352,8 +352,9 @@ def usage_summary(flight: Flight, settings: ScenarioSettings) -> dict[str, Array
     air = ((u.phase >= 1) & (u.phase <= 3)).astype(u.time_s.dtype)
     n_air = jnp.maximum(jnp.sum(air), 1.0)
     out = {"air_time_h": p.air_time_s / 3600.0}
-    for name, d in zip(("taxi_out", "climb", "cruise", "descent", "taxi_in"), p.phase_durations_s):
-        out[f"phase_{name}_s"] = d
+    durations = p.phase_durations_s
+    for j, name in enumerate(("taxi_out", "climb", "cruise", "descent", "taxi_in")):
+        out[f"phase_{name}_s"] = durations[..., j]
     out.update(
         n_cmd_small=jnp.sum(u.n_cmd_small),
         n_cmd_large=jnp.sum(u.n_cmd_large),
