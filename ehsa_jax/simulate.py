@@ -83,21 +83,46 @@ def n_substeps(params: PairParams, dt: float) -> int:
     return n
 
 
-def _drive_at(inp_k: PairInputs, i_cmd) -> pair.Drive:
-    return pair.Drive(
-        i_cmd=i_cmd, lane=inp_k.lane, solenoid_on=inp_k.solenoid_on, k_load=inp_k.k_load,
-        x_offset=inp_k.x_load_offset, f_dist=inp_k.f_dist, p_s=inp_k.p_supply, p_r=inp_k.p_return,
-        temp=inp_k.temp_fluid, a_vib=inp_k.accel_vib,
+def drive_at(params: PairParams, inp_k: PairInputs, i_cmd) -> pair.Drive:
+    """The `Drive` of one tick from one row of `PairInputs` and the applied current [A]."""
+    return pair.make_drive(
+        params.fluid, i_cmd, inp_k.lane, inp_k.solenoid_on, inp_k.k_load, inp_k.x_load_offset,
+        inp_k.f_dist, inp_k.p_supply, inp_k.p_return, inp_k.temp_fluid, inp_k.accel_vib,
     )
 
 
-def _batched_field(params_axis):
-    """Vector field over a batch-last state ``(N, B)``; params batched on ``params_axis``."""
+def _engine_params(params: PairParams, batched: bool) -> PairParams:
+    """Reshape parameter leaves for the batch-last engine (see `ehsa_jax.model.pair`).
 
-    def f(y, params, drive):
-        return pair.vector_field(0.0, y, (params, drive))
+    Actuator leaves ``(2, ...)`` become ``(2, 1, ...)`` (shared by the batch) or, batched
+    ``(B, 2, ...)``, ``(2, B, ...)``; shared leaves stay scalars or, batched ``(B,)``, become ``(1, B)``.
+    """
 
-    return jax.vmap(f, in_axes=(-1, params_axis, 0), out_axes=-1)
+    def act_leaf(a):
+        if batched:
+            return jnp.moveaxis(a, 0, 1)
+        return a[:, None]
+
+    def shared_leaf(a):
+        return a[None, :] if batched else a
+
+    return PairParams(
+        actuators=jax.tree.map(act_leaf, params.actuators),
+        fluid=jax.tree.map(shared_leaf, params.fluid),
+        surface=jax.tree.map(shared_leaf, params.surface),
+        sensors=jax.tree.map(shared_leaf, params.sensors),
+        controller=jax.tree.map(shared_leaf, params.controller),
+    )
+
+
+def _engine_drive(drive: pair.Drive) -> pair.Drive:
+    """Per-system drives ``(B, ...)`` -> engine layout: pair fields ``(2, B)``, shared ``(1, B)``."""
+    return pair.Drive(*[a.T if a.ndim == 2 else a[None, :] for a in drive])
+
+
+def _field(y, params, drive):
+    """The pair's vector field on the engine layout ``(N_STATES, B)``."""
+    return pair.vector_field(0.0, y, (params, drive))
 
 
 def _integrate(f, y, params, drive, dt: float, n_sub: int, solver: str):
@@ -154,24 +179,20 @@ def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, *, dt: float, 
     batch = keys.shape[0]
     p_axis = _params_axis(params, batch)
     n_sub = n_substeps(params, dt)
-    f = _batched_field(p_axis)
+    f = _field
+    params_e = _engine_params(params, p_axis == 0)
     dtype = y0.dtype
-
-    def per_system_outputs(p, y, drive, key, ctrl_state, x_cmd):
-        raw, virtual = pair.outputs(p, y, drive)
-        meas = sens.sample(key, p.sensors, raw, dtype)
-        return meas, virtual
 
     def ecu(p, y, inp_k, key, ctrl_state):
         # The ECU samples the LVDT and runs its loop; the DAC applies last tick's current.
-        drive0 = _drive_at(inp_k, ctrl_state.pending)
+        drive0 = drive_at(p, inp_k, ctrl_state.pending)
         raw, virtual = pair.outputs(p, y, drive0)
         meas = sens.sample(key, p.sensors, raw, dtype)
         new_ctrl, applied = ctl.step(p.controller, ctrl_state, inp_k.x_cmd, meas["lvdt"])
         return meas, virtual, new_ctrl, applied
 
     ecu_b = jax.vmap(ecu, in_axes=(p_axis, -1, 0, 0, 0), out_axes=(0, 0, 0, 0))
-    drive_b = jax.vmap(_drive_at, in_axes=(0, 0))
+    drive_b = jax.vmap(drive_at, in_axes=(p_axis, 0, 0))
 
     acc_init, acc_update = acc if acc is not None else (None, None)
 
@@ -180,8 +201,8 @@ def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, *, dt: float, 
         inp_k, k = xs
         tick_keys = jax.vmap(lambda kk: jr.fold_in(kk, k))(keys)
         meas, virtual, new_ctrl, applied = ecu_b(params, y, inp_k, tick_keys, ctrl_state)
-        drive = drive_b(inp_k, applied)
-        y_new = _integrate(f, y, params, drive, dt, n_sub, solver)
+        drive = _engine_drive(drive_b(params, inp_k, applied))
+        y_new = _integrate(f, y, params_e, drive, dt, n_sub, solver)
         ok = jnp.all(jnp.isfinite(y_new), axis=0)
         newly = (~ok) & (~failed)
         y_next = jnp.where(ok[None, :], y_new, y)
@@ -265,7 +286,7 @@ def simulate_batch(
     if y0 is None:
         p_axis = _params_axis(params, batch)
         first = jax.tree.map(lambda a: a[:, 0], inputs)
-        drive0 = jax.vmap(_drive_at, in_axes=(0, None))(first, jnp.zeros((2,), dtype))
+        drive0 = jax.vmap(drive_at, in_axes=(p_axis, 0, None))(params, first, jnp.zeros((2,), dtype))
         y0 = jax.vmap(pair.rest_state, in_axes=(p_axis, 0))(params, drive0)
     if controller_state is None:
         controller_state = ctl.ControllerState(jnp.zeros((batch, 2), dtype), jnp.zeros((batch, 2), dtype))

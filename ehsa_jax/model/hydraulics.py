@@ -44,13 +44,11 @@ def bulk_modulus(fl: FluidParams, p, temp):
     """
     p = fl.p_vapour + ramp(p - fl.p_vapour, 1e3)
     pg = p - fl.p_atm
-    e_l = fl.bulk_liquid * (1.0 - fl.bulk_temp_coeff * (temp - fl.temp_ref)) + fl.bulk_press_coeff * jnp.maximum(pg, 0.0)
-    n = fl.polytropic
-    pa = fl.p_atm
-    alpha = fl.air_fraction
-    num = 1.0 + alpha * jnp.power(pa / p, 1.0 / n)
-    den = 1.0 + alpha * (jnp.power(pa, 1.0 / n) / n) * jnp.power(p, -(n + 1.0) / n) * e_l
-    e = e_l * num / den
+    e_l = fl.bulk_liquid * (1.0 - fl.bulk_temp_coeff * (temp - fl.temp_ref)) + fl.bulk_press_coeff * ramp(pg, 1e3)
+    # With r = p_a / p: (p_a/p)^{1/n} = r^{1/n} and (p_a^{1/n}/n) p^{-(n+1)/n} = r^{1/n} / (n p),
+    # so a single power serves numerator and denominator.
+    r_n = jnp.exp(jnp.log(fl.p_atm / p) / fl.polytropic)
+    e = e_l * (1.0 + fl.air_fraction * r_n) / (1.0 + fl.air_fraction * r_n * e_l / (fl.polytropic * p))
     return 1.0 / (1.0 / e + fl.wall_compliance)
 
 
@@ -79,11 +77,17 @@ def edge_openings(mt: MeteringParams, x_v):
 
     o_PA = sqrt(⟨x_v − u_PA⟩² + c_r²), o_AT = sqrt(⟨−x_v − u_AT⟩² + c_r²),
     o_PB = sqrt(⟨−x_v − u_PB⟩² + c_r²), o_BT = sqrt(⟨x_v − u_BT⟩² + c_r²): the radial clearance
-    c_r gives the null leakage.
+    c_r gives the null leakage. Written edge by edge (no stacking) so that every function of the
+    model stays elementwise over any leading axes (here: the two actuators).
     """
-    sgn = jnp.array([1.0, -1.0, -1.0, 1.0], dtype=jnp.result_type(x_v))
-    u = ramp(sgn * x_v - mt.laps, mt.ramp_eps)
-    return jnp.sqrt(u * u + mt.clearance**2)
+    c2 = mt.clearance**2
+    laps = mt.laps
+
+    def one(u):
+        r = ramp(u, mt.ramp_eps)
+        return jnp.sqrt(r * r + c2)
+
+    return (one(x_v - laps[..., 0]), one(-x_v - laps[..., 1]), one(-x_v - laps[..., 2]), one(x_v - laps[..., 3]))
 
 
 def metering_flows(mt: MeteringParams, hy: HydraulicsParams, x_v, p1, p2, p_s, p_r, mode_area, rho, nu):
@@ -95,22 +99,26 @@ def metering_flows(mt: MeteringParams, hy: HydraulicsParams, x_v, p1, p2, p_s, p
     **Returns:** ``(q1, q2, dp_metering)``, where ``dp_metering`` is the drop across the open
     metering edges that drives the flow force [Pa].
     """
-    o = edge_openings(mt, x_v)
-    a_edge = mt.width * o
-    a_path = series_area(hy.passage_area, jnp.maximum(mode_area, 1e-12))
-    a_eff = series_area(a_edge, a_path)
-    dp_tr = transition_pressure(rho, nu, mt.cd, o, mt.re_tr)
-    dps = jnp.stack([p_s - p1, p1 - p_r, p_s - p2, p2 - p_r])
-    q = orifice_flow(mt.cd, a_eff, rho, dps, dp_tr)
-    q1 = q[0] - q[1]
-    q2 = q[2] - q[3]
-    # Share of each path's drop that falls on its metering edge (series orifices: ∝ 1/A²).
-    share = a_path**2 / (a_path**2 + a_edge**2)
-    dp_edges = dps * share
+    a_path2 = 1.0 / (1.0 / hy.passage_area**2 + 1.0 / jnp.maximum(mode_area, 1e-12) ** 2)
+    k_flow = mt.cd * jnp.sqrt(2.0 / rho)
+    dp_tr_coef = 0.5 * rho * (mt.re_tr * nu / (2.0 * mt.cd)) ** 2  # Δp_tr = coef / opening²
+
+    def edge(o, dp):
+        a_edge = mt.width * o
+        a_eff = a_edge * jnp.sqrt(a_path2 / (a_edge * a_edge + a_path2))
+        q = k_flow * a_eff * ssqrt(dp, dp_tr_coef / (o * o))
+        # Share of the path's drop that falls on the metering edge (series orifices: ∝ 1/A²).
+        return q, dp * a_path2 / (a_path2 + a_edge * a_edge)
+
+    o_pa, o_at, o_pb, o_bt = edge_openings(mt, x_v)
+    q_pa, d_pa = edge(o_pa, p_s - p1)
+    q_at, d_at = edge(o_at, p1 - p_r)
+    q_pb, d_pb = edge(o_pb, p_s - p2)
+    q_bt, d_bt = edge(o_bt, p2 - p_r)
     # The flow force follows the edges that pass flow: PA+BT for x_v > 0, PB+AT for x_v < 0.
     w_pos = 0.5 * (1.0 + jnp.tanh(x_v / (4.0 * mt.clearance + mt.ramp_eps)))
-    dp_metering = w_pos * (dp_edges[0] + dp_edges[3]) + (1.0 - w_pos) * (dp_edges[1] + dp_edges[2])
-    return q1, q2, dp_metering
+    dp_metering = w_pos * (d_pa + d_bt) + (1.0 - w_pos) * (d_pb + d_at)
+    return q_pa - q_at, q_pb - q_bt, dp_metering
 
 
 # ------------------------------------------------------------------------------------------

@@ -1,9 +1,12 @@
 """The state of the active-standby pair, its vector field and its analogue outputs.
 
-The state is one flat array ``y`` of ``N_STATES`` = 2 × 22 + 2 entries: 22 per actuator (rows
-of `ACT`), then the surface position and velocity. A flat array is what the fixed-step loop
-carries fastest in the batch-last layout (DESIGN.md "Scale"). Physics is written for one
-actuator at one instant (`actuator_rates`) and mapped over the two actuators with `jax.vmap`.
+The state is one flat array ``y`` of ``N_STATES`` = 2 × 22 + 2 entries, interleaved by component:
+``y[2k + a]`` is component ``k`` (a row of `ACT`) of actuator ``a`` (0 or 1), then the surface
+position and velocity. Every function of the model is elementwise, so a trailing batch axis
+rides along untouched: component ``k`` of both actuators is the slice ``y[2k:2k+2]`` of shape
+``(2, *batch)`` and the surface is ``(1, *batch)``. The fixed-step engine in `ehsa_jax.simulate`
+uses that to carry ``(N_STATES, B)`` arrays with the batch contiguous in memory, without the
+transposes that ``vmap`` inserts when scalars and pairs mix (measured 3-5x slower).
 
 The inputs held over one controller tick are a `Drive`.
 """
@@ -71,15 +74,35 @@ class Drive(NamedTuple):
     p_r: Float[Array, ""]  # return pressure [Pa]
     temp: Float[Array, ""]  # fluid temperature [K]
     a_vib: Float[Array, ""]  # airframe vibration acceleration [m/s^2]
+    rho: Float[Array, ""]  # fluid density at temp [kg/m^3] (held with temp: see `make_drive`)
+    nu: Float[Array, ""]  # fluid kinematic viscosity at temp [m^2/s]
+
+
+def make_drive(fl: FluidParams, i_cmd, lane, solenoid_on, k_load, x_offset, f_dist, p_s, p_r, temp, a_vib) -> Drive:
+    """Build a `Drive`; the fluid properties follow the temperature and are evaluated once per tick."""
+    return Drive(i_cmd, lane, solenoid_on, k_load, x_offset, f_dist, p_s, p_r, temp, a_vib,
+                 hyd.density(fl, temp), hyd.kinematic_viscosity(fl, temp))
+
+
+def index(component: int, actuator: int) -> int:
+    """Position of ``component`` (a row of `ACT`) of ``actuator`` (0 or 1) in the flat state."""
+    return 2 * component + actuator
 
 
 def split(y):
-    """``y`` (N_STATES,) -> (actuator states (2, 22), surface position, surface velocity)."""
-    return y[: 2 * N_ACT].reshape(2, N_ACT), y[YF], y[VF]
+    """``y`` (N_STATES, *batch) -> (list of 22 component slices (2, *batch), y_f (1, *batch), v_f (1, *batch))."""
+    act = [y[2 * k: 2 * k + 2] for k in range(N_ACT)]
+    return act, y[YF: YF + 1], y[VF: VF + 1]
 
 
 def join(act, y_f, v_f):
-    return jnp.concatenate([act.reshape(-1), jnp.stack([y_f, v_f])])
+    """Inverse of `split`."""
+    return jnp.concatenate([*act, y_f, v_f], axis=0)
+
+
+def component(y, k: int):
+    """Component ``k`` of both actuators, ``(2, *batch)``."""
+    return y[2 * k: 2 * k + 2]
 
 
 def _coil_commands(i_cmd, lane):
@@ -88,14 +111,17 @@ def _coil_commands(i_cmd, lane):
 
 
 def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f, v_f,
-                   i_cmd, lane, sol_on, p_s, p_r, temp, a_vib):
-    r"""Time derivative of one actuator's state and its force on the surface.
+                   i_cmd, lane, sol_on, p_s, p_r, temp, a_vib, rho, nu):
+    r"""Time derivative of an actuator's state and its force on the surface.
+
+    Elementwise: ``x`` is a sequence of 22 arrays, all of one shape that broadcasts with the
+    parameter leaves (one actuator: scalars; the pair: ``(2, *batch)``).
 
     Servo-valve (torque motor, first stage, receivers, massless spool), metering and mode
     valve, chambers, mechanics and analogue sensor filters; see the subsystem modules for each
     equation.
 
-    **Returns:** ``(dx (22,), f_conn [N], aux)``, ``aux`` a dict of internal signals.
+    **Returns:** ``(dx (list of 22), f_conn [N], aux)``, ``aux`` a dict of internal signals.
     """
     tm, fs, jet, sp, mt, hy, mv, so, me, sl = (
         ap.torque_motor, ap.first_stage, ap.jet, ap.spool, ap.metering, ap.hydraulics,
@@ -105,9 +131,6 @@ def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f
     p1, p2, xm, vm, xs, i_s, pp = x[ACT.P1], x[ACT.P2], x[ACT.XM], x[ACT.VM], x[ACT.XS], x[ACT.IS], x[ACT.PP]
     yb, vb, yr, vr, z = x[ACT.YB], x[ACT.VB], x[ACT.YR], x[ACT.VR], x[ACT.Z]
     l1, l2, lv, dpf = x[ACT.L1], x[ACT.L2], x[ACT.LV], x[ACT.DP]
-
-    rho = hyd.density(fl, temp)
-    nu = hyd.kinematic_viscosity(fl, temp)
 
     # Electrical: current amplifiers, eddy-current lag, torque motor.
     c1, c2 = _coil_commands(i_cmd, lane)
@@ -153,10 +176,10 @@ def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f
     dlv = sens.first_order_rate(se.lvt_tau, lv, xv)
     ddp = sens.first_order_rate(se.dp_tau, dpf, p1 - p2)
 
-    dx = jnp.stack([
+    dx = [
         di1, di2, die, om, dom, dxv, dp1, dp2, vm, dvm, dxs, di_s, dpp,
         vb, dvb, vr, dvr, dz, dl1, dl2, dlv, ddp,
-    ])
+    ]
     aux = dict(
         x_j=x_j, dp_ab=dp_ab, q1=q1, q2=q2, f_hyd=f_hyd, f_fr=f_fr, f_conn=f_conn,
         di1=di1, di2=di2, s_open=s_open, t_motor=t_motor,
@@ -165,13 +188,14 @@ def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f
 
 
 def _actuator_map(params: PairParams, y, drive: Drive):
+    # actuator_rates is elementwise, so it runs on both actuators at once: each state component is
+    # a (2,) vector. This keeps the vector field one fusible elementwise computation (an inner
+    # vmap over the actuators measured several times slower through its gathers).
     act, y_f, v_f = split(y)
-
-    def one(ap, x, i_cmd, lane, sol):
-        return actuator_rates(ap, params.fluid, params.sensors, x, y_f, v_f, i_cmd, lane, sol,
-                              drive.p_s, drive.p_r, drive.temp, drive.a_vib)
-
-    return jax.vmap(one)(params.actuators, act, drive.i_cmd, drive.lane, drive.solenoid_on), y_f, v_f
+    dx, f_conn, aux = actuator_rates(params.actuators, params.fluid, params.sensors, act, y_f, v_f,
+                                     drive.i_cmd, drive.lane, drive.solenoid_on, drive.p_s, drive.p_r,
+                                     drive.temp, drive.a_vib, drive.rho, drive.nu)
+    return (dx, f_conn, aux), y_f, v_f
 
 
 def vector_field(t, y, args):
@@ -182,7 +206,7 @@ def vector_field(t, y, args):
     del t
     params, drive = args
     (dact, f_conn, _), y_f, v_f = _actuator_map(params, y, drive)
-    a_f = mech.surface_acceleration(params.surface, jnp.sum(f_conn), y_f, v_f, drive.k_load,
+    a_f = mech.surface_acceleration(params.surface, jnp.sum(f_conn, axis=0, keepdims=True), y_f, v_f, drive.k_load,
                                     drive.x_offset, drive.f_dist, drive.a_vib)
     return join(dact, v_f, a_f)
 
@@ -190,39 +214,50 @@ def vector_field(t, y, args):
 def outputs(params: PairParams, y, drive: Drive):
     r"""Noiseless analogue sensor outputs and true (virtual) signals at state ``y``.
 
+    Evaluated once per controller tick, so it computes only what it returns (not the whole
+    vector field).
+
     **Returns:** ``(raw, virtual)``: dicts of arrays; per-actuator entries have shape ``(2,)``
     (``coil_current`` and ``coil_voltage``: ``(2, 2)``, actuator × lane).
     """
-    (dact, f_conn, aux), y_f, v_f = _actuator_map(params, y, drive)
-    act = split(y)[0]
-    tm = params.actuators.torque_motor
+    act, y_f, v_f = split(y)
+    y_f, v_f = y_f[0], v_f[0]
+    ap = params.actuators
+    tm, fs, hy, mv, me, sl = ap.torque_motor, ap.first_stage, ap.hydraulics, ap.mode_valve, ap.mechanics, ap.seals
+    c1, c2 = _coil_commands(drive.i_cmd, drive.lane)
+    currents = jnp.stack([act[ACT.I1], act[ACT.I2]], axis=-1)
+    di = jnp.stack([(c1 - act[ACT.I1]) / tm.tau_amp, (c2 - act[ACT.I2]) / tm.tau_amp], axis=-1)
     r_coil = tmo.coil_resistance(tm, drive.temp)
-    currents = jnp.stack([act[:, ACT.I1], act[:, ACT.I2]], axis=-1)
-    di = jnp.stack([aux["di1"], aux["di2"]], axis=-1)
     voltages = r_coil[:, None] * currents + tm.coil_l[:, None] * di
     raw = dict(
-        lvdt=act[:, ACT.L1],
-        spool_lvt=act[:, ACT.LV],
-        dp=act[:, ACT.DP],
+        lvdt=act[ACT.L1],
+        spool_lvt=act[ACT.LV],
+        dp=act[ACT.DP],
         coil_current=currents,
         coil_voltage=voltages,
-        solenoid_current=act[:, ACT.IS],
-        mode_lvt=act[:, ACT.XM],
+        solenoid_current=act[ACT.IS],
+        mode_lvt=act[ACT.XM],
     )
+    p1, p2, xv = act[ACT.P1], act[ACT.P2], act[ACT.XV]
+    s_open = hyd.mode_open_fraction(mv, act[ACT.XM])
+    q1, _, _ = hyd.metering_flows(ap.metering, hy, xv, p1, p2, drive.p_s, drive.p_r, s_open * mv.port_area,
+                                  drive.rho, drive.nu)
+    v_rel = act[ACT.VR] - act[ACT.VB]
+    f_fr, _ = mech.seal_friction(sl, act[ACT.Z], v_rel, mech.seal_coulomb(sl, p1, p2, params.fluid.p_atm))
     virtual = dict(
-        y_rod=act[:, ACT.YR],
-        y_rel=act[:, ACT.YR] - act[:, ACT.YB],
-        v_rel=act[:, ACT.VR] - act[:, ACT.VB],
-        x_spool=act[:, ACT.XV],
-        theta=act[:, ACT.TH],
-        x_jet=aux["x_j"],
-        p1=act[:, ACT.P1],
-        p2=act[:, ACT.P2],
-        f_hyd=aux["f_hyd"],
-        f_friction=aux["f_fr"],
-        f_conn=f_conn,
-        q1=aux["q1"],
-        mode_open=aux["s_open"],
+        y_rod=act[ACT.YR],
+        y_rel=act[ACT.YR] - act[ACT.YB],
+        v_rel=v_rel,
+        x_spool=xv,
+        theta=act[ACT.TH],
+        x_jet=sv.jet_deflection(fs, act[ACT.TH]),
+        p1=p1,
+        p2=p2,
+        f_hyd=hy.piston_area * (p1 - p2),
+        f_friction=f_fr,
+        f_conn=mech.connection_force(me, act[ACT.YR], act[ACT.VR], y_f, v_f),
+        q1=q1,
+        mode_open=s_open,
         y_surface=y_f,
         v_surface=v_f,
     )
@@ -248,6 +283,6 @@ def rest_state(params: PairParams, drive: Drive):
     xs = on * so.stroke
     pp = on * drive.p_s + (1.0 - on) * drive.p_r
     zeros = jnp.zeros((2,), dtype)
-    cols = {ACT.P1: p_ch, ACT.P2: p_ch, ACT.XM: xm, ACT.IS: i_s, ACT.XS: xs, ACT.PP: pp, ACT.DP: zeros}
-    act = jnp.stack([cols.get(k, zeros) for k in range(N_ACT)], axis=-1)
-    return join(act, jnp.zeros((), dtype), jnp.zeros((), dtype))
+    cols = {ACT.P1: p_ch, ACT.P2: p_ch, ACT.XM: xm, ACT.IS: i_s, ACT.XS: xs, ACT.PP: pp}
+    act = [jnp.broadcast_to(cols.get(k, zeros), (2,)) for k in range(N_ACT)]
+    return join(act, jnp.zeros((1,), dtype), jnp.zeros((1,), dtype))

@@ -32,17 +32,19 @@ def quantize(x, full_range, bits):
     return jnp.clip(q * jnp.round(x / q), -full_range, full_range)
 
 
+NOISE_FIELDS = ("lvdt", "spool_lvt", "dp", "coil_current", "coil_voltage", "solenoid_current", "mode_lvt")
+
+
 def sample(key, se: SensorParams, raw: dict, dtype) -> dict:
     r"""Sample the measured signals at a controller tick: add white noise, then quantize.
 
     **Arguments:**
-    - ``key``: PRNG key of this tick.
+    - ``key``: PRNG key of this tick (one draw serves every channel).
     - ``raw``: noiseless analogue sensor outputs, each of shape ``(2,)`` or ``(2, 2)``.
 
     **Returns:** the same keys, as the ECU reads them.
     """
-    names = ("lvdt", "spool_lvt", "dp", "coil_current", "coil_voltage", "solenoid_current", "mode_lvt")
-    noise = {
+    sigma = {
         "lvdt": se.lvdt_noise,
         "spool_lvt": se.lvt_noise,
         "dp": se.dp_noise,
@@ -51,11 +53,14 @@ def sample(key, se: SensorParams, raw: dict, dtype) -> dict:
         "solenoid_current": se.sol_current_noise,
         "mode_lvt": se.mode_lvt_noise,
     }
-    keys = jr.split(key, len(names))
+    sizes = [raw[name].size for name in NOISE_FIELDS]
+    eta = jr.normal(key, (sum(sizes),), dtype)
     out = {}
-    for k, name in zip(keys, names):
+    start = 0
+    for name, size in zip(NOISE_FIELDS, sizes):
         x = raw[name]
-        out[name] = x + noise[name] * jr.normal(k, x.shape, dtype)
+        out[name] = x + sigma[name] * eta[start: start + size].reshape(x.shape)
+        start += size
     out["lvdt"] = quantize(out["lvdt"], se.lvdt_range, se.lvdt_bits)
     out["spool_lvt"] = quantize(out["spool_lvt"], se.lvt_range, se.lvt_bits)
     out["dp"] = quantize(out["dp"], se.dp_range, se.dp_bits)

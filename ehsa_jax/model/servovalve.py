@@ -28,7 +28,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..params import FirstStageParams, JetParams, SpoolParams
-from .smooth import dead_zone, ramp
+from .smooth import arccos, dead_zone, ramp
 
 
 def circle_overlap(d, r1, r2):
@@ -46,7 +46,7 @@ def circle_overlap(d, r1, r2):
     c1 = jnp.clip((dc * dc + r1 * r1 - r2 * r2) / (2.0 * dc * r1), -1.0, 1.0)
     c2 = jnp.clip((dc * dc + r2 * r2 - r1 * r1) / (2.0 * dc * r2), -1.0, 1.0)
     k = (-dc + r1 + r2) * (dc + r1 - r2) * (dc - r1 + r2) * (dc + r1 + r2)
-    lens = r1 * r1 * jnp.arccos(c1) + r2 * r2 * jnp.arccos(c2) - 0.5 * jnp.sqrt(jnp.maximum(k, 0.0))
+    lens = r1 * r1 * arccos(c1) + r2 * r2 * arccos(c2) - 0.5 * jnp.sqrt(jnp.maximum(k, 0.0))
     full = jnp.pi * jnp.minimum(r1, r2) ** 2
     return jnp.where(d <= lo + tiny, full, jnp.where(d >= hi - tiny, 0.0, lens))
 

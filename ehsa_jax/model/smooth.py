@@ -6,6 +6,7 @@ the widths are parameters, chosen in ``configs/nominal.toml`` against dt = 1e-4 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -40,7 +41,8 @@ def ssqrt(dp, dp_tr):
     ssqrt(Δp) = Δp / (Δp² + Δp_tr²)^{1/4}: linear (laminar) for |Δp| ≪ Δp_tr,
     ±sqrt(|Δp|) (turbulent) above it, as the laminar-transition orifice of Simscape.
     """
-    return dp * jnp.power(dp * dp + dp_tr * dp_tr, -0.25)
+    # x (x² + c²)^(-1/4) as x rsqrt(sqrt(.)): two cheap roots instead of a pow (exp + log).
+    return dp * jax.lax.rsqrt(jnp.sqrt(dp * dp + dp_tr * dp_tr))
 
 
 def smoothstep01(u):
@@ -52,3 +54,24 @@ def smoothstep01(u):
 def one_sided_stop(x, limit, stiffness, eps):
     r"""Force of a stop that pushes back when x exceeds ``limit``: −k ⟨x − limit⟩ [N or N m]."""
     return -stiffness * ramp(x - limit, eps)
+
+
+# Abramowitz & Stegun 4.4.46: acos(x) = sqrt(1 - x) (a0 + a1 x + ... + a7 x^7) + eps, 0 <= x <= 1,
+# |eps| <= 2e-8 rad.
+_ACOS_COEFFS = (1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046,
+                0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911)
+
+
+def arccos(x):
+    r"""arccos(x) for x ∈ [−1, 1] by Abramowitz & Stegun 4.4.46 (error ≤ 2e-8 rad) [rad].
+
+    One square root and a polynomial: about 4x cheaper than the library arccos on the CPU,
+    where it was half the cost of the whole vector field (through the jet-receiver overlap).
+    acos(−x) = π − acos(x) extends the formula to negative x.
+    """
+    a = jnp.abs(x)
+    poly = _ACOS_COEFFS[7]
+    for c in _ACOS_COEFFS[6::-1]:
+        poly = poly * a + c
+    r = jnp.sqrt(jnp.maximum(1.0 - a, 0.0)) * poly
+    return jnp.where(x >= 0.0, r, jnp.pi - r)

@@ -41,10 +41,10 @@ def torque(tm: TorqueMotorParams, theta, ampere_turns, temp):
     """
     x = tm.a * theta
     e = tm.gap_errors
-    g1 = tm.g0 - x + e[0]
-    g2 = tm.g0 + x + e[1]
-    g3 = tm.g0 + x + e[2]
-    g4 = tm.g0 - x + e[3]
+    g1 = tm.g0 - x + e[..., 0]
+    g2 = tm.g0 + x + e[..., 1]
+    g3 = tm.g0 + x + e[..., 2]
+    g4 = tm.g0 - x + e[..., 3]
     c = MU0 * tm.area_gap
     p1, p2, p3, p4 = c / g1, c / g2, c / g3, c / g4
     r_p = tm.g_p / c
