@@ -33,7 +33,7 @@ def flight(settings):
 
 @pytest.fixture(scope="module")
 def windows_fn(settings):
-    return jax.jit(lambda k, f, i: sc.window_inputs(k, f, settings, i))
+    return jax.jit(lambda k, f, i: (sc.window_inputs(k, f, settings, i), sc.window_times(f, settings)))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -264,7 +264,7 @@ def test_window_active_actuator_alternates_with_flight_parity(flight, windows_fn
 
 @pytest.fixture(scope="module")
 def preflight_fn(settings):
-    return jax.jit(lambda k: sc.preflight_inputs(k, settings))
+    return jax.jit(lambda k: (sc.preflight_inputs(k, settings), sc.preflight_conditions(k, settings)))
 
 
 def test_preflight_reproducible_and_configurations(preflight_fn, settings):

@@ -17,6 +17,7 @@ from .flight import usage_summary as usage_summary
 from .flight import usage_track as usage_track
 from .preflight import N_CONFIGURATIONS as N_CONFIGURATIONS
 from .preflight import preflight_command as preflight_command
+from .preflight import preflight_conditions as preflight_conditions
 from .preflight import preflight_inputs as preflight_inputs
 from .preflight import preflight_segments as preflight_segments
 from .settings import PHASES as PHASES
@@ -26,3 +27,4 @@ from .settings import defaults as defaults
 from .settings import from_dict as from_dict
 from .settings import to_dict as to_dict
 from .windows import window_inputs as window_inputs
+from .windows import window_times as window_times

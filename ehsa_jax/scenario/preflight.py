@@ -98,16 +98,30 @@ def preflight_command(ps: PreflightSettings) -> np.ndarray:
     return x
 
 
-def preflight_inputs(key, settings: ScenarioSettings, dtype=None) -> tuple[PairInputs, dict[str, Array]]:
+def preflight_inputs(key, settings: ScenarioSettings, dtype=None) -> PairInputs:
     """`PairInputs` of the pre-flight check in its 4 configurations, leading axis 4, at ``rate_hz``.
 
-    **Arguments:** ``key`` typed PRNG key (same key → same inputs); ``settings`` static.
+    **Arguments:** ``key`` typed PRNG key (same key → same inputs); ``settings`` static; ``dtype``
+    floating dtype (default float).
 
-    **Returns:** ``(inputs, conditions)``: `PairInputs` with fields ``(4, T, ...)`` and a dict of the
-    ground conditions drawn: ``temp_ambient_k``, ``wind_m_per_s``, ``wind_incidence_rad``,
-    ``p_supply_offset_pa``, ``p_return_offset_pa`` (scalars) and ``t_start_s`` ``(4,)`` (start of each
-    configuration from pump start, including the warm-up).
+    **Returns:** `PairInputs` with fields ``(4, T)`` (``(4, T, 2)`` for solenoid and lane), the
+    configurations in the order of the module doc. `preflight_conditions` gives the ground
+    conditions drawn for the same key.
     """
+    return _preflight(key, settings, dtype)[0]
+
+
+def preflight_conditions(key, settings: ScenarioSettings, dtype=None) -> dict[str, Array]:
+    """The ground conditions `preflight_inputs` draws for ``key`` (for the dataset's W block).
+
+    **Returns:** ``temp_ambient_k`` [K], ``wind_m_per_s`` [m/s], ``wind_incidence_rad`` [rad],
+    ``p_supply_offset_pa``, ``p_return_offset_pa`` [Pa] (scalars) and ``t_start_s`` ``(4,)`` [s]
+    (start of each configuration from pump start, including the warm-up).
+    """
+    return _preflight(key, settings, dtype)[1]
+
+
+def _preflight(key, settings: ScenarioSettings, dtype=None) -> tuple[PairInputs, dict[str, Array]]:
     dtype = jnp.result_type(float) if dtype is None else dtype
     ps, fl, es, ls, ts = settings.preflight, settings.flight, settings.environment, settings.loads, settings.turbulence
     x = jnp.asarray(preflight_command(ps), dtype)
@@ -139,8 +153,8 @@ def preflight_inputs(key, settings: ScenarioSettings, dtype=None) -> tuple[PairI
         across = gust[:, 2] if ts.gust_axis == "vertical" else gust[:, 1]
         f_dist = k_load * ls.lever_arm_m * ts.hinge_alpha_to_delta_ratio * (incidence + across / v_wind)
         p_s, p_r = env.slow_pressures(ks, n, dt, p_off_s, p_off_r, es, dtype)
-        p_s, p_r = env.fast_pressures(kp, t_abs, x, p_s, p_r, dt, es)
-        vib = env.vibration(kv, t_abs, es.vib_rms_ground_m_per_s2, 0.0, dt, es)
+        p_s, p_r = env.fast_pressures(kp, t_rel, x, p_s, p_r, dt, es)
+        vib = env.vibration(kv, t_rel, es.vib_rms_ground_m_per_s2, 0.0, dt, es)
         active, lane = c // 2, c % 2
         sol = jnp.broadcast_to((jnp.arange(2, dtype=jnp.int32) == active).astype(dtype), (n, 2))
         return PairInputs(
@@ -173,4 +187,5 @@ def preflight_duration_s(ps: PreflightSettings) -> float:
     return preflight_segments(ps)[-1][2]
 
 
-__all__ = ["N_CONFIGURATIONS", "preflight_command", "preflight_duration_s", "preflight_inputs", "preflight_segments"]
+__all__ = ["N_CONFIGURATIONS", "preflight_command", "preflight_conditions", "preflight_duration_s", "preflight_inputs",
+           "preflight_segments"]

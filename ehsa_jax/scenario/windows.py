@@ -91,9 +91,11 @@ def one_window(key, flight: Flight, i0, settings: ScenarioSettings) -> dict[str,
     # environment
     ps_slow = _interp_track(u.p_supply_pa, t, rate_u)
     pr_slow = _interp_track(u.p_return_pa, t, rate_u)
-    ps, pr = env.fast_pressures(k_press, t, x_cmd, ps_slow, pr_slow, dt, es)
+    # ripple and vibration carry random phases: use the exact in-window time (float32-safe)
+    t_rel = dt * jnp.arange(n, dtype=dtype)
+    ps, pr = env.fast_pressures(k_press, t_rel, x_cmd, ps_slow, pr_slow, dt, es)
     rms = env.phase_vibration_rms(tr["phase"], es, dtype)
-    vib = env.vibration(k_vib, t, rms, es.vib_tone_m_per_s2 * air, dt, es)
+    vib = env.vibration(k_vib, t_rel, rms, es.vib_tone_m_per_s2 * air, dt, es)
     return {
         "x_cmd": x_cmd,
         "k_load": ld["k_load"],
@@ -103,11 +105,10 @@ def one_window(key, flight: Flight, i0, settings: ScenarioSettings) -> dict[str,
         "p_return": pr,
         "temp_fluid": _interp_track(u.temp_fluid_k, t, rate_u),
         "accel_vib": vib,
-        "time_s": t,
     }
 
 
-def window_inputs(key, flight: Flight, settings: ScenarioSettings, flight_index) -> tuple[PairInputs, Float[Array, "K T"]]:
+def window_inputs(key, flight: Flight, settings: ScenarioSettings, flight_index) -> PairInputs:
     """`PairInputs` of the K in-flight windows at the controller rate, leading axis K.
 
     **Arguments:**
@@ -118,8 +119,8 @@ def window_inputs(key, flight: Flight, settings: ScenarioSettings, flight_index)
     - ``flight_index``: index of the flight in the aircraft's life (int, may be traced); sets the
       active actuator and the lane (module doc).
 
-    **Returns:** ``(inputs, time_s)``: `PairInputs` with fields ``(K, T, ...)``, T =
-    ``settings.n_window_ticks``, and the tick times from engine start ``(K, T)`` [s].
+    **Returns:** `PairInputs` with fields ``(K, T)`` (``(K, T, 2)`` for solenoid and lane),
+    T = ``settings.n_window_ticks``; the tick times are `window_times`.
     """
     i0 = window_start_index(flight, settings)
     keys = jax.random.split(key, i0.shape[0])
@@ -127,7 +128,7 @@ def window_inputs(key, flight: Flight, settings: ScenarioSettings, flight_index)
     n, dtype = settings.n_window_ticks, w["x_cmd"].dtype
     sol, lane = configuration(flight_index, n, dtype)
     kk = i0.shape[0]
-    inputs = PairInputs(
+    return PairInputs(
         x_cmd=w["x_cmd"],
         k_load=w["k_load"],
         x_load_offset=w["x_load_offset"],
@@ -139,4 +140,11 @@ def window_inputs(key, flight: Flight, settings: ScenarioSettings, flight_index)
         lane=jnp.broadcast_to(lane, (kk, n, 2)),
         accel_vib=w["accel_vib"],
     )
-    return inputs, w["time_s"]
+
+
+def window_times(flight: Flight, settings: ScenarioSettings) -> Float[Array, "K T"]:
+    """Tick times of the K windows from engine start, ``(K, T)`` [s] (start snapped to the usage grid)."""
+    i0 = window_start_index(flight, settings)
+    t0 = flight.usage.time_s[i0]
+    dt = 1.0 / settings.windows.rate_hz
+    return t0[:, None] + dt * jnp.arange(settings.n_window_ticks, dtype=t0.dtype)[None, :]
