@@ -88,9 +88,14 @@ def test_error_path_uses_where():
 # ----------------------------------------------------------------------------------------------
 
 
-def test_air_time_distribution():
+@pytest.fixture(scope="module")
+def plans_fn():
     s = sc.defaults()
-    plans = jax.jit(jax.vmap(lambda k: fm.sample_plan(k, s)))(jax.random.split(jax.random.key(0), 4000))
+    return jax.jit(jax.vmap(lambda k: fm.sample_plan(k, s)))
+
+
+def test_air_time_distribution(plans_fn):
+    plans = plans_fn(jax.random.split(jax.random.key(0), 4000))
     h = np.asarray(plans.air_time_s) / 3600.0
     assert abs(h.mean() / 5.0 - 1.0) < 0.02
     assert abs(h.std() / (0.2 * 5.0) - 1.0) < 0.1
@@ -103,10 +108,10 @@ def test_air_time_distribution():
     np.testing.assert_allclose(sev, [0.75, 0.20, 0.05], atol=0.025)
 
 
-def test_sample_plan_vmap_matches_loop(getkey):
+def test_sample_plan_vmap_matches_loop(getkey, plans_fn):
     s = sc.defaults()
     keys = jax.random.split(getkey(), 2)
-    batched = jax.vmap(lambda k: fm.sample_plan(k, s))(keys)
+    batched = plans_fn(keys)  # jit(vmap) against an eager loop
     for i in range(2):
         one = fm.sample_plan(keys[i], s)
         for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(batched)):

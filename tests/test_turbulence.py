@@ -119,14 +119,18 @@ def test_analytic_psd_integrates_to_variance():
 
 
 def test_jit_matches_eager_and_state_continues(getkey):
-    key = getkey()
+    z = jax.random.normal(getkey(), (5,))
+    eta = jax.random.normal(getkey(), (5,))
+    ell = jnp.asarray([300.0, 300.0, 100.0])
+    eager = tb.dryden_update(z, eta, ell, 150.0, 0.1)
+    jitted = jax.jit(tb.dryden_update, static_argnums=4)(z, eta, ell, 150.0, 0.1)
+    np.testing.assert_allclose(eager, jitted, rtol=1e-13, atol=1e-15)
+    # restarting from a stored state gives the stored output at that sample
     v = jnp.full((200,), 150.0)
     h = jnp.linspace(100.0, 3000.0, 200)
-    g1, z1 = tb.dryden_series(key, v, h, 1, 0.1)
-    g2, z2 = jax.jit(lambda k: tb.dryden_series(k, v, h, 1, 0.1))(key)
-    np.testing.assert_allclose(g1, g2, rtol=1e-12, atol=1e-12)
-    # restarting from a stored state gives the stored output at that sample
-    g3, _ = tb.dryden_series(getkey(), v[50:], h[50:], 1, 0.1, z0=z1[50])
+    series = jax.jit(tb.dryden_series, static_argnums=(3, 4))
+    g1, z1 = series(getkey(), v, h, 1, 0.1)
+    g3, _ = series(getkey(), v[50:], h[50:], 1, 0.1, z1[50])
     np.testing.assert_allclose(g3[0], g1[50], rtol=1e-12)
 
 
