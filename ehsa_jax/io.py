@@ -30,7 +30,7 @@ the package version, the campaign seed).
 **In memory** a file is a `Dataset`: two `Split`s of 2-D NumPy arrays, the column names, the
 flight table, optional raw arrays and the attributes; `read_dataset(write_dataset(ds))` returns
 equal arrays. `make_dataset` builds one from all rows by moving the rows of the test aircraft into
-the test split.
+the test split; `flight_table` flattens per-(aircraft, flight) figures into the ``flights/`` table.
 
 **Checkpoints**: `save_checkpoint(path, step, pytree)`, `restore_checkpoint(path, like, step=None)`,
 `latest_step(path)` wrap an orbax `CheckpointManager`; typed PRNG keys in the pytree are stored as
@@ -150,6 +150,31 @@ def make_dataset(
     )
     _check(ds)
     return ds
+
+
+def flight_table(summaries: dict[str, Any], *, test_units: Sequence[int] = (), first_unit: int = 1) -> dict[str, np.ndarray]:
+    """Flatten per-flight figures of a campaign into the ``flights/`` table, one row per (aircraft, flight).
+
+    **Arguments:** ``summaries``: name → array ``(n_aircraft, n_flights)`` (e.g. `usage_summary`
+    vmapped over aircraft and scanned over flights); ``test_units``: aircraft numbers of the test
+    split; ``first_unit``: number of the first aircraft.
+
+    **Returns:** columns ``unit``, ``flight``, ``split`` (0 dev, 1 test) and every summary, each
+    ``(n_aircraft · n_flights,)``, aircraft-major.
+    """
+    arrays = {k: np.asarray(v) for k, v in summaries.items()}
+    shapes = {k: v.shape for k, v in arrays.items()}
+    if not arrays or len(set(shapes.values())) != 1 or len(next(iter(shapes.values()))) != 2:
+        raise ValueError(f"summaries must all have the same 2-D shape (n_aircraft, n_flights), got {shapes}")
+    n_a, n_f = next(iter(shapes.values()))
+    unit = np.repeat(np.arange(first_unit, first_unit + n_a), n_f)
+    out = {"unit": unit, "flight": np.tile(np.arange(n_f), n_a),
+           "split": np.isin(unit, np.asarray(test_units)).astype(np.int64)}
+    clash = sorted(set(out) & set(arrays))
+    if clash:
+        raise ValueError(f"summary names {clash} are reserved flight-table columns")
+    out.update({k: v.reshape(-1) for k, v in arrays.items()})
+    return out
 
 
 def write_dataset(path: str | os.PathLike, ds: Dataset, *, compression: str | None = "gzip") -> None:

@@ -81,3 +81,16 @@ def test_checkpoint_round_trip(tmp_path, getkey):
     # the restored keys draw the same numbers as the saved ones
     np.testing.assert_array_equal(jax.random.uniform(back["key"][3], (4,)), jax.random.uniform(state["key"][3], (4,)))
     assert int(io.restore_checkpoint(path, like)["flight_index"]) == 18
+
+
+def test_flight_table_flattens_aircraft_major():
+    air = np.arange(6.0).reshape(2, 3)
+    t = io.flight_table({"air_time_h": air, "severity": np.zeros((2, 3), np.int32)}, test_units=[2])
+    np.testing.assert_array_equal(t["unit"], [1, 1, 1, 2, 2, 2])
+    np.testing.assert_array_equal(t["flight"], [0, 1, 2, 0, 1, 2])
+    np.testing.assert_array_equal(t["split"], [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(t["air_time_h"], air.reshape(-1))
+    with pytest.raises(ValueError, match="same 2-D shape"):
+        io.flight_table({"a": np.zeros((2, 3)), "b": np.zeros((3, 2))})
+    with pytest.raises(ValueError, match="reserved"):
+        io.flight_table({"unit": np.zeros((2, 3))})

@@ -148,7 +148,7 @@ class LoadSettings:
 class EnvironmentSettings:
     """Hydraulic fluid temperature, supply/return pressures, vibration and electrical noise."""
 
-    temp_fluid_eq_mean_k: float = _f(318.15, 260.0, 400.0, doc="mean in-flight equilibrium fluid temperature [K]")
+    temp_fluid_eq_mean_k: float = _f(325.15, 260.0, 400.0, doc="mean fluid equilibrium temperature at 288.15 K ambient; ≈ 313 K (40 °C) in cruise [K]")
     temp_fluid_eq_std_k: float = _f(5.0, 0.0, 30.0, doc="std of it between flights [K]")
     temp_fluid_ambient_coupling: float = _f(0.15, 0.0, 1.0, doc="dT_eq / dT_ambient [-]")
     temp_fluid_tau_ground_s: float = _f(900.0, 10.0, 1e4, doc="warm-up time constant on ground [s]")
