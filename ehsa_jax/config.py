@@ -85,15 +85,29 @@ def validate_table(table: Any, cls, where: str, *, partial: bool = False, extra:
 
 def _valve_velocity_gain(act: dict[str, dict[str, float]], fluid: dict[str, float],
                          p_supply: float, p_return: float) -> float:
-    """No-load rod velocity per ampere K_v of the nominal valve [(m/s)/A].
+    r"""No-load rod velocity per ampere K_v of the nominal valve [(m/s)/A].
 
-    K_v = (x_v / i) C_d w sqrt((p_s - p_r)/rho) / A, with the static spool gain
-    x_v / i = K_t / (r_f k_w) and K_t = mu0 A_g a M0 n / (g0 (g0 + g_p)) (PHYSICS.md §1.1, §1.4).
+    K_v = (x_v / i) C_d w sqrt((p_s - p_r)/rho) / A with the static spool gain
+    x_v / i = K_t / (r_f k_w + K_net k_ff w (p_s - p_r) / (A_v G_p r_j)) (PHYSICS.md §1.1-1.4):
+    in steady state the jet stays off centre by the deflection whose blocked pressure G_p x_j
+    holds the flow force k_ff w x_v (p_s - p_r) on the spool, and the torque that deflection
+    takes (K_net = K_a - K_m) is missing from the feedback spring. G_p is the slope of the
+    receivers' blocked pressure difference at null, evaluated from the model itself.
     """
-    tm, fs, mt, hy = act["torque_motor"], act["first_stage"], act["metering"], act["hydraulics"]
+    from .model import servovalve as sv
+
+    tm, fs, mt, hy, sp = act["torque_motor"], act["first_stage"], act["metering"], act["hydraulics"], act["spool"]
     mu0 = 4e-7 * math.pi
-    k_t = mu0 * tm["area_gap"] * tm["a"] * tm["mmf_magnet"] * tm["turns"] / (tm["g0"] * (tm["g0"] + tm["g_p"]))
-    xv_per_i = k_t / (fs["r_f"] * fs["k_w"])
+    gg = tm["g0"] + tm["g_p"]
+    k_t = mu0 * tm["area_gap"] * tm["a"] * tm["mmf_magnet"] * tm["turns"] / (tm["g0"] * gg)
+    k_m = mu0 * tm["area_gap"] * tm["a"] ** 2 * tm["mmf_magnet"] ** 2 / (tm["g0"] * gg**2)
+    k_net = fs["k_flexure"] - k_m
+    jet = P.JetParams(**{k: np.float64(v) for k, v in act["jet"].items()})
+    dx = 1e-7
+    pa, pb = sv.blocked_receiver_pressures(jet, np.float64(dx), p_supply, p_return)
+    g_p = float(pa - pb) / dx
+    flow_stiff = sp["k_flow"] * mt["width"] * (p_supply - p_return)
+    xv_per_i = k_t / (fs["r_f"] * fs["k_w"] + k_net * flow_stiff / (sp["area"] * g_p * fs["r_j"]))
     q_per_xv = mt["cd"] * mt["width"] * math.sqrt((p_supply - p_return) / fluid["rho_ref"])
     return xv_per_i * q_per_xv / hy["piston_area"]
 

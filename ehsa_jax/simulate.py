@@ -126,7 +126,7 @@ def _field(y, params, drive):
 
 
 def _integrate(f, y, params, drive, dt: float, n_sub: int, solver: str):
-    """Advance ``y`` (N, B) by ``n_sub`` steps of ``dt`` with inputs held."""
+    """Advance ``y`` (N, B) by ``n_sub`` steps of ``dt`` with inputs held: ``f(y, params, drive)``."""
     if solver == "reference":
         return _integrate(f, y, params, drive, dt / 100.0, n_sub * 100, "rk4")
     if solver == "heun":
@@ -173,7 +173,7 @@ def _params_axis(params: PairParams, batch: int):
 
 
 @eqx.filter_jit
-def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, *, dt: float, solver: str,
+def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, current, *, dt: float, solver: str,
          save_state: bool, record: bool, acc: Accumulator | None):
     """Core engine: batch of B systems, batch-last state. inputs and keys carry a leading B axis."""
     batch = keys.shape[0]
@@ -198,9 +198,12 @@ def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, *, dt: float, 
 
     def tick(carry, xs):
         y, ctrl_state, failed, fail_tick, acc_val = carry
-        inp_k, k = xs
+        inp_k, k, cur_k = xs
         tick_keys = jax.vmap(lambda kk: jr.fold_in(kk, k))(keys)
         meas, virtual, new_ctrl, applied = ecu_b(params, y, inp_k, tick_keys, ctrl_state)
+        if cur_k is not None:
+            # Open-loop rig test: the rig's current source replaces the ECU's output.
+            applied = cur_k
         drive = _engine_drive(drive_b(params, inp_k, applied))
         y_new = _integrate(f, y, params_e, drive, dt, n_sub, solver)
         ok = jnp.all(jnp.isfinite(y_new), axis=0)
@@ -219,7 +222,8 @@ def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, *, dt: float, 
         return (y_next, new_ctrl, failed_next, fail_tick_next, acc_val), out
 
     n_ticks = inputs.x_cmd.shape[1]
-    xs = (jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), inputs), jnp.arange(n_ticks, dtype=jnp.int32))
+    cur = None if current is None else jnp.moveaxis(current, 1, 0)
+    xs = (jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), inputs), jnp.arange(n_ticks, dtype=jnp.int32), cur)
     failed0 = jnp.zeros((batch,), bool)
     fail0 = jnp.full((batch,), -1, jnp.int32)
     acc0 = None if acc is None else jax.tree.map(lambda a: jnp.broadcast_to(a, (batch,) + jnp.shape(a)), acc_init)
@@ -260,6 +264,7 @@ def simulate_batch(
     save_state: bool = False,
     record: bool = True,
     acc: Accumulator | None = None,
+    current=None,
     throw: bool = False,
 ) -> SimResult:
     r"""Simulate a batch of B pairs (the fast path for Monte Carlo sweeps and fleets).
@@ -274,6 +279,8 @@ def simulate_batch(
     - ``save_state``: also return the state at every tick.
     - ``record``: store the signals (set False with an ``acc`` to stream features only).
     - ``acc``: accumulator ``(init, update)`` reduced over ticks inside the loop.
+    - ``current``: optional open-loop servo currents ``(B, T, 2)`` [A] applied instead of the
+      controller's output (rig tests: flow gain, stall, frequency response).
     - ``throw``: raise (``eqx.error_if``) if any system failed.
 
     **Returns:** a `SimResult` with leading axis ``B``.
@@ -290,7 +297,11 @@ def simulate_batch(
         y0 = jax.vmap(pair.rest_state, in_axes=(p_axis, 0))(params, drive0)
     if controller_state is None:
         controller_state = ctl.ControllerState(jnp.zeros((batch, 2), dtype), jnp.zeros((batch, 2), dtype))
-    res = _run(params, inputs, keys, jnp.moveaxis(y0, 0, -1), controller_state, dt=dt, solver=solver,
+    if current is not None:
+        current = jnp.asarray(current, dtype)
+        if current.shape != inputs.solenoid_on.shape:
+            raise ValueError(f"current must have shape {inputs.solenoid_on.shape} (B, T, 2), got {current.shape}")
+    res = _run(params, inputs, keys, jnp.moveaxis(y0, 0, -1), controller_state, current, dt=dt, solver=solver,
                save_state=save_state, record=record, acc=acc)
     if throw:
         res = eqx.error_if(res, jnp.any(res.failed), "simulation failed: non-finite state (see SimResult.fail_tick)")
@@ -309,12 +320,13 @@ def simulate(
     save_state: bool = False,
     record: bool = True,
     acc: Accumulator | None = None,
+    current=None,
     throw: bool = False,
 ) -> SimResult:
     r"""Simulate one pair through a command, load and environment history.
 
     **Arguments:** as `simulate_batch`, for one pair: ``inputs`` with ``(T,)`` fields, one ``key``,
-    ``y0`` of shape ``(N_STATES,)``.
+    ``y0`` of shape ``(N_STATES,)``, ``current`` of shape ``(T, 2)``.
 
     **Returns:** a `SimResult` without batch axis: signals at the controller rate ``(T, ...)``.
 
@@ -325,7 +337,8 @@ def simulate(
     res = simulate_batch(
         params, batched, key[None], y0=None if y0 is None else y0[None],
         controller_state=None if controller_state is None else jax.tree.map(lambda a: a[None], controller_state),
-        dt=dt, solver=solver, save_state=save_state, record=record, acc=acc, throw=throw,
+        dt=dt, solver=solver, save_state=save_state, record=record, acc=acc,
+        current=None if current is None else jnp.asarray(current)[None], throw=throw,
     )
     return jax.tree.map(lambda a: a[0], res)
 
@@ -340,3 +353,12 @@ def settle(params: PairParams, inputs_row: PairInputs, key, *, duration: float =
     hold = jax.tree.map(lambda a: jnp.broadcast_to(a[:1], (n,) + a.shape[1:]), inputs_row)
     res = simulate(params, hold, key, dt=dt, solver=solver, record=False)
     return res.final_state, res.controller
+
+
+def integrate(f, y0, args, *, dt: float, n_steps: int, solver: str = SOLVER):
+    r"""Integrate ``dy/dt = f(y, *args)`` with ``n_steps`` fixed steps of ``dt`` (inputs held).
+
+    The same schemes as `simulate` (``"heun"``, ``"rk4"``, ``"reference"``), for subsystem rigs
+    (the servo-valve alone in ``ehsa_jax.responses``).
+    """
+    return _integrate(lambda y, a, _: f(y, *a), y0, args, None, dt, n_steps, solver)

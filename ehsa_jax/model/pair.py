@@ -110,40 +110,50 @@ def _coil_commands(i_cmd, lane):
     return i_cmd * (1.0 - lane), i_cmd * lane
 
 
+def servovalve_rates(ap: ActuatorParams, i1, i2, ie, th, om, xv, i_cmd, lane, p1, p2, p_s, p_r, temp,
+                     rho, nu, mode_area):
+    r"""Rates of the servo-valve states and its flows into the chambers (elementwise).
+
+    Current amplifiers (τ_amp), eddy-current lag (τ_ed), torque motor (`torque_motor.torque`),
+    armature/jet pipe (`servovalve.armature_acceleration`), receivers and massless spool
+    (`servovalve.spool_velocity`), metering edges through the mode-valve ports of open area
+    ``mode_area`` [m²] to the chambers at p1, p2 (`hydraulics.metering_flows`).
+
+    **Returns:** ``((di1, di2, die, dth, dom, dxv), (q1, q2), aux)``.
+    """
+    tm, fs, jet, sp, mt, hy = ap.torque_motor, ap.first_stage, ap.jet, ap.spool, ap.metering, ap.hydraulics
+    c1, c2 = _coil_commands(i_cmd, lane)
+    di1 = (c1 - i1) / tm.tau_amp
+    di2 = (c2 - i2) / tm.tau_amp
+    die = (i1 + i2 - ie) / tm.tau_eddy
+    t_motor = tmo.torque(tm, th, tm.turns * ie, temp)
+    x_j = sv.jet_deflection(fs, th)
+    pa_bl, pb_bl = sv.blocked_receiver_pressures(jet, x_j, p_s, p_r)
+    r_r = sv.receiver_resistance(jet, rho, p_s, p_r)
+    dom = sv.armature_acceleration(fs, th, om, xv, t_motor, 1e-3 * fs.x_j_max / fs.r_j)
+    q1, q2, dp_m = hyd.metering_flows(mt, hy, xv, p1, p2, p_s, p_r, mode_area, rho, nu)
+    f_fb = sv.feedback_force(fs, th, xv)
+    f_flow = sv.flow_force(sp, mt.width, xv, dp_m)
+    dxv, dp_ab = sv.spool_velocity(sp, pa_bl - pb_bl, f_fb, f_flow, xv, r_r)
+    aux = dict(x_j=x_j, dp_ab=dp_ab, t_motor=t_motor, di1=di1, di2=di2)
+    return (di1, di2, die, om, dom, dxv), (q1, q2), aux
+
+
 def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f, v_f,
                    i_cmd, lane, sol_on, p_s, p_r, temp, a_vib, rho, nu):
     r"""Time derivative of an actuator's state and its force on the surface.
 
     Elementwise: ``x`` is a sequence of 22 arrays, all of one shape that broadcasts with the
     parameter leaves (one actuator: scalars; the pair: ``(2, *batch)``).
-
-    Servo-valve (torque motor, first stage, receivers, massless spool), metering and mode
-    valve, chambers, mechanics and analogue sensor filters; see the subsystem modules for each
-    equation.
+    Servo-valve (`servovalve_rates`), mode and solenoid valves, standby damping, chambers,
+    mechanics and analogue sensor filters; see the subsystem modules for each equation.
 
     **Returns:** ``(dx (list of 22), f_conn [N], aux)``, ``aux`` a dict of internal signals.
     """
-    tm, fs, jet, sp, mt, hy, mv, so, me, sl = (
-        ap.torque_motor, ap.first_stage, ap.jet, ap.spool, ap.metering, ap.hydraulics,
-        ap.mode_valve, ap.solenoid, ap.mechanics, ap.seals,
-    )
-    i1, i2, ie, th, om, xv = x[ACT.I1], x[ACT.I2], x[ACT.IE], x[ACT.TH], x[ACT.OM], x[ACT.XV]
+    hy, mv, so, me, sl = ap.hydraulics, ap.mode_valve, ap.solenoid, ap.mechanics, ap.seals
     p1, p2, xm, vm, xs, i_s, pp = x[ACT.P1], x[ACT.P2], x[ACT.XM], x[ACT.VM], x[ACT.XS], x[ACT.IS], x[ACT.PP]
     yb, vb, yr, vr, z = x[ACT.YB], x[ACT.VB], x[ACT.YR], x[ACT.VR], x[ACT.Z]
     l1, l2, lv, dpf = x[ACT.L1], x[ACT.L2], x[ACT.LV], x[ACT.DP]
-
-    # Electrical: current amplifiers, eddy-current lag, torque motor.
-    c1, c2 = _coil_commands(i_cmd, lane)
-    di1 = (c1 - i1) / tm.tau_amp
-    di2 = (c2 - i2) / tm.tau_amp
-    die = (i1 + i2 - ie) / tm.tau_eddy
-    t_motor = tmo.torque(tm, th, tm.turns * ie, temp)
-
-    # First stage and spool.
-    x_j = sv.jet_deflection(fs, th)
-    pa_bl, pb_bl = sv.blocked_receiver_pressures(jet, x_j, p_s, p_r)
-    r_r = sv.receiver_resistance(jet, rho, p_s, p_r)
-    dom = sv.armature_acceleration(fs, th, om, xv, t_motor, 1e-3 * fs.x_j_max / fs.r_j)
 
     # Mode valve and solenoid.
     di_s, dxs, s_sol = hyd.solenoid_rates(so, i_s, xs, sol_on)
@@ -151,12 +161,13 @@ def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f
     dvm = hyd.mode_valve_acceleration(mv, xm, vm, pp, p_r)
     s_open = hyd.mode_open_fraction(mv, xm)
 
-    # Metering flows through the mode valve, standby damping and checks.
-    q1, q2, dp_m = hyd.metering_flows(mt, hy, xv, p1, p2, p_s, p_r, s_open * mv.port_area, rho, nu)
+    # Servo-valve, its flows through the mode valve, standby damping and checks.
+    valve_rates, (q1, q2), aux = servovalve_rates(
+        ap, x[ACT.I1], x[ACT.I2], x[ACT.IE], x[ACT.TH], x[ACT.OM], x[ACT.XV], i_cmd, lane, p1, p2,
+        p_s, p_r, temp, rho, nu, s_open * mv.port_area,
+    )
+    di1, di2, die, dth, dom, dxv = valve_rates
     qs1, qs2 = hyd.standby_flows(mv, p1, p2, s_open, hy.piston_area)
-    f_fb = sv.feedback_force(fs, th, xv)
-    f_flow = sv.flow_force(sp, mt.width, xv, dp_m)
-    dxv, dp_ab = sv.spool_velocity(sp, pa_bl - pb_bl, f_fb, f_flow, xv, r_r)
 
     # Chambers.
     y_rel = yr - yb
@@ -173,17 +184,14 @@ def actuator_rates(ap: ActuatorParams, fl: FluidParams, se: SensorParams, x, y_f
 
     # Analogue sensor filters.
     dl1, dl2 = sens.lvdt_filter_rates(se, l1, l2, y_rel)
-    dlv = sens.first_order_rate(se.lvt_tau, lv, xv)
+    dlv = sens.first_order_rate(se.lvt_tau, lv, x[ACT.XV])
     ddp = sens.first_order_rate(se.dp_tau, dpf, p1 - p2)
 
     dx = [
-        di1, di2, die, om, dom, dxv, dp1, dp2, vm, dvm, dxs, di_s, dpp,
+        di1, di2, die, dth, dom, dxv, dp1, dp2, vm, dvm, dxs, di_s, dpp,
         vb, dvb, vr, dvr, dz, dl1, dl2, dlv, ddp,
     ]
-    aux = dict(
-        x_j=x_j, dp_ab=dp_ab, q1=q1, q2=q2, f_hyd=f_hyd, f_fr=f_fr, f_conn=f_conn,
-        di1=di1, di2=di2, s_open=s_open, t_motor=t_motor,
-    )
+    aux.update(q1=q1, q2=q2, f_hyd=f_hyd, f_fr=f_fr, f_conn=f_conn, s_open=s_open)
     return dx, f_conn, aux
 
 
