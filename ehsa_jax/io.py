@@ -258,10 +258,15 @@ def _manager(path, create: bool):
 
 
 def save_checkpoint(path: str | os.PathLike, step: int, pytree) -> None:
-    """Save ``pytree`` (arrays; typed PRNG keys allowed) as checkpoint ``step`` under ``path``, blocking."""
+    """Save ``pytree`` (arrays; typed PRNG keys allowed) as checkpoint ``step`` under ``path``, blocking.
+
+    An existing checkpoint of the same step is replaced (a resumed campaign re-saves its step).
+    """
     import orbax.checkpoint as ocp
 
     with _manager(path, create=True) as m:
+        if int(step) in m.all_steps():
+            m.delete(int(step))
         m.save(int(step), args=ocp.args.StandardSave(_unkey(pytree)), force=True)
         m.wait_until_finished()
 
@@ -276,6 +281,8 @@ def latest_step(path: str | os.PathLike) -> int | None:
 
 def restore_checkpoint(path: str | os.PathLike, like, step: int | None = None):
     """Restore a checkpoint into the structure, shapes and dtypes of ``like`` (the latest if ``step`` is None).
+
+    ``like`` is a pytree of arrays (jax or NumPy; typed PRNG keys allowed) shaped as the saved one.
 
     **Raises:** `FileNotFoundError` when there is no checkpoint.
     """

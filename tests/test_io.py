@@ -81,6 +81,9 @@ def test_checkpoint_round_trip(tmp_path, getkey):
     # the restored keys draw the same numbers as the saved ones
     np.testing.assert_array_equal(jax.random.uniform(back["key"][3], (4,)), jax.random.uniform(state["key"][3], (4,)))
     assert int(io.restore_checkpoint(path, like)["flight_index"]) == 18
+    # re-saving a step (a resumed campaign) replaces it
+    io.save_checkpoint(path, 18, later | {"flight_index": jnp.asarray(99, jnp.int32)})
+    assert int(io.restore_checkpoint(path, like, step=18)["flight_index"]) == 99
 
 
 def test_flight_table_flattens_aircraft_major():

@@ -64,17 +64,26 @@ def test_second_order_transition_is_exact(a):
     np.testing.assert_allclose(np.asarray(phi @ phi.T) + q, np.eye(2), atol=1e-12)
 
 
-def _long_series(key, v, h, sev, dt, n, n_seq):
-    vv = jnp.full((n,), v)
-    hh = jnp.full((n,), h)
-    f = jax.jit(jax.vmap(lambda k: tb.dryden_series(k, vv, hh, sev, dt)[0]))
-    return np.asarray(f(jax.random.split(key, n_seq)))
+N_SAMPLES, N_SEQ = 32768, 32
+
+
+@jax.jit
+def _series(keys, v, h, sev, dt):
+    # one compilation for both spectral tests: airspeed, altitude, severity and step are traced
+    vv = jnp.full((N_SAMPLES,), v)
+    hh = jnp.full((N_SAMPLES,), h)
+    return jax.vmap(lambda k: tb.dryden_series(k, vv, hh, sev, dt)[0])(keys)
+
+
+def _long_series(key, v, h, sev, dt):
+    return np.asarray(_series(jax.random.split(key, N_SEQ), jnp.asarray(v), jnp.asarray(h), jnp.asarray(sev, jnp.int32),
+                              jnp.asarray(dt)))
 
 
 def test_variance_and_psd_match_analytic():
     v, h, sev, dt = 200.0, 20000.0 * FT, 2, 0.05
     sigma, length = (np.asarray(a) for a in tb.dryden_parameters(jnp.asarray(h), sev))
-    gust = _long_series(jax.random.key(7), v, h, sev, dt, 8192, 64)  # (64, 8192, 3)
+    gust = _long_series(jax.random.key(7), v, h, sev, dt)  # (32, 32768, 3)
     fs = 1.0 / dt
     for j, comp in enumerate("uvw"):
         var = gust[..., j].var()
@@ -90,11 +99,11 @@ def test_variance_and_psd_match_analytic():
 
 
 def test_psd_at_controller_rate_and_low_altitude():
-    # 1 kHz (a = T/tau ~ 1e-3..1e-2: the small-a series path), 30 ft: short low-altitude scales
-    v, h, sev, dt = 80.0, 30.0 * FT, 1, 1e-3
+    # 1 kHz (a = T/tau ~ 2e-3..2e-2: the small-a series path), 15 ft: short low-altitude scales
+    v, h, sev, dt = 80.0, 15.0 * FT, 1, 1e-3
     sigma, length = (np.asarray(a) for a in tb.dryden_parameters(jnp.asarray(h), sev))
-    gust = _long_series(jax.random.key(11), v, h, sev, dt, 65536, 32)
-    nper = 16384
+    gust = _long_series(jax.random.key(11), v, h, sev, dt)
+    nper = 8192
     df = 1.0 / (nper * dt)
     for j, comp in enumerate("uvw"):
         assert abs(gust[..., j].var() / sigma[j] ** 2 - 1.0) < 0.10, comp

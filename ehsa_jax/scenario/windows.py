@@ -7,7 +7,8 @@ i₀), so that it continues the flight's own realisation:
   controller step (so the window's gusts are the 1 kHz refinement of the usage gusts);
 - the random commands are the usage track's own events (`commands.sample_events` with the flight's
   event key, for the samples from i₀ - lookback to the window end), plus the basic sequence, plus
-  the FCC gust response started from the usage filter output at i₀; rate limited and clipped;
+  the FCC gust response started from the usage filter output at i₀; rate limited and clipped
+  (the rate limiter starts at the window's first target value: no history before the window);
 - fluid temperature and slow pressures are interpolated from the usage track; ripple, demand dip and
   rise, and vibration are added at the controller rate.
 
