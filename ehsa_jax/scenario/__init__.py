@@ -1,7 +1,17 @@
 """Operational scenario of the EHSA pair: flights, usage track, windows, pre-flight check.
 
 Pure JAX functions of ``(key, settings)`` written for one flight of one aircraft; batch with
-`jax.vmap` over keys (aircraft) and `jax.lax.scan` over flights. `ScenarioSettings` is static.
+`jax.vmap` over keys (aircraft) and `jax.lax.scan` over flights. `ScenarioSettings` is static
+(hashable, close over it or pass it as a static argument). One flight of the campaign::
+
+    settings = scenario.from_dict(config["scenario"], "scenario")
+
+    def flight_inputs(key, flight_index):
+        k_flight, k_windows, k_check = jax.random.split(key, 3)
+        flight = scenario.sample_flight(k_flight, settings)          # plan + usage track (N = settings.n_usage)
+        windows = scenario.window_inputs(k_windows, flight, settings, flight_index)  # PairInputs (K, T)
+        check = scenario.preflight_inputs(k_check, settings)          # PairInputs (4, T_check)
+        return flight, windows, check, scenario.usage_summary(flight, settings)
 """
 
 from .commands import CommandEvents as CommandEvents
