@@ -41,7 +41,7 @@ def test_parameters_continuous_through_transition():
         np.testing.assert_allclose(mid, 0.5 * (lo + hi), rtol=1e-12)
 
 
-@pytest.mark.parametrize("a", [1e-5, 1e-3, 0.05, 0.3, 0.99, 1.01, 3.0])
+@pytest.mark.parametrize("a", [1e-5, 1e-3, 0.05, 0.3, 0.499, 0.501, 0.99, 3.0, 8.0])
 def test_second_order_transition_is_exact(a):
     # reference: expm of the normalised state matrix and Van Loan's integral for Q
     tau = 1.0
@@ -54,14 +54,21 @@ def test_second_order_transition_is_exact(a):
     T = a * tau
     M = np.block([[-Az, np.pi * Bz @ Bz.T], [np.zeros((2, 2)), Az.T]]) * T
     E = scipy.linalg.expm(M)
-    phi_ref = E[2:, 2:].T
-    q_ref = phi_ref @ E[:2, 2:]
+    phi_ref = scipy.linalg.expm(Az * T)
+    # Van Loan's block loses digits to e^{+aT} for large a, where I - Phi Phi^T has no cancellation
+    q_ref = E[2:, 2:].T @ E[:2, 2:] if a < 2.0 else np.eye(2) - phi_ref @ phi_ref.T
     phi, chol = tb.second_order_transition(jnp.asarray(a))
     np.testing.assert_allclose(phi, phi_ref, rtol=1e-10, atol=1e-14)
     q = np.asarray(chol @ chol.T)
     np.testing.assert_allclose(q, q_ref, rtol=1e-7, atol=1e-15)
     # the normalised state keeps unit covariance
     np.testing.assert_allclose(np.asarray(phi @ phi.T) + q, np.eye(2), atol=1e-12)
+
+
+def test_transition_finite_for_extreme_steps():
+    phi, chol = tb.second_order_transition(jnp.asarray([1e-9, 500.0, 1e4]))
+    assert np.isfinite(np.asarray(phi)).all() and np.isfinite(np.asarray(chol)).all()
+    np.testing.assert_allclose(np.asarray(chol[1:] @ jnp.swapaxes(chol[1:], -1, -2)), np.eye(2)[None] * np.ones((2, 1, 1)), atol=1e-12)
 
 
 N_SAMPLES, N_SEQ = 32768, 32

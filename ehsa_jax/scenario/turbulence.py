@@ -21,8 +21,8 @@ i.e. the sampled process has exactly the continuous-time law; no Euler step):
 - first order: z' = e^{-a} z + sqrt(1 - e^{-2a}) η.
 - second order: z' = Φ z + chol(Q) η, Φ = e^{-a} [[1+a, a], [-a, 1-a]], Q = I - Φ Φᵀ =
   [[1 - e^{-2a}(1+2a+2a²), 2a²e^{-2a}], [2a²e^{-2a}, 1 - e^{-2a}(1-2a+2a²)]].
-  Q₁₁ ~ 4a³/3 for small a, so it is evaluated as e^{-2a} Σ_{n≥3} (2a)^n/n! (no cancellation at
-  1 kHz, where a ~ 5e-4).
+  Q₁₁ ~ 4a³/3 for small a, so it is evaluated as e^{-2a} Σ_{n≥3} (2a)^n/n! below 2a = 1 (no
+  cancellation at 1 kHz, where a ~ 5e-4) and in closed form above (no overflow for large a).
 
 **Intensities and scale lengths** (h in ft inside the standard's formulas, results in SI):
 - h < 1000 ft: L_w = h, L_u = L_v = h/(0.177 + 0.000823h)^{1.2}; σ_w = 0.1 W₂₀,
@@ -134,16 +134,21 @@ def dryden_psd(
     raise ValueError(f"unknown Dryden component {component!r}, allowed: u, v, w")
 
 
-def _tail3_exp(x):
-    """e^x - 1 - x - x²/2 without cancellation for small x (series below 1, exact above)."""
-    series = jnp.zeros_like(x)
-    term = x**3 / 6.0
+def _q11(a):
+    """Q₁₁ = 1 - e^{-2a}(1 + 2a + 2a²) = e^{-2a} Σ_{n≥3} (2a)^n/n!, without cancellation or overflow.
+
+    The series (12 terms) is used for 2a < 1, where the closed form loses digits (Q₁₁ ~ 4a³/3);
+    the closed form above, where it is exact and e^{-2a} cannot overflow.
+    """
+    x = 2.0 * a
+    xs = jnp.minimum(x, 1.0)
+    series = jnp.zeros_like(xs)
+    term = xs**3 / 6.0
     for n in range(4, 16):
         series = series + term
-        term = term * x / n
-    safe = jnp.maximum(x, 1.0)
-    exact = jnp.expm1(safe) - safe - 0.5 * safe**2
-    return jnp.where(x < 1.0, series, exact)
+        term = term * xs / n
+    e2 = jnp.exp(-x)
+    return jnp.where(x < 1.0, e2 * series, 1.0 - e2 * (1.0 + x + 0.5 * x * x))
 
 
 def second_order_transition(a: Float[Array, "*b"]) -> tuple[Float[Array, "*b 2 2"], Float[Array, "*b 2 2"]]:
@@ -156,7 +161,7 @@ def second_order_transition(a: Float[Array, "*b"]) -> tuple[Float[Array, "*b 2 2
     e = jnp.exp(-a)
     e2 = e * e
     phi = jnp.stack([jnp.stack([e * (1 + a), e * a], -1), jnp.stack([-e * a, e * (1 - a)], -1)], -2)
-    q11 = e2 * _tail3_exp(2.0 * a)
+    q11 = _q11(a)
     q12 = 2.0 * a * a * e2
     q22 = -jnp.expm1(-2.0 * a) + e2 * (2.0 * a - 2.0 * a * a)
     l11 = jnp.sqrt(q11)
