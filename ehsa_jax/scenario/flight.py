@@ -16,7 +16,9 @@ Trajectory (the paper's linear law, §10.1): altitude linear in time in climb an
 schedule s(t) linear in time 0 → 1 over the climb and 1 → 0 over the descent, with the dynamic
 pressure q̄ = q̄_TO + s (q̄_cruise - q̄_TO) (so s ∝ q̄ - q̄_TO) and TAS = sqrt(2 q̄ / ρ(h)); cruise at
 q̄ = ½ ρ (M a)² = 0.7 p M². Atmosphere: ISA (troposphere to 11 km, isothermal to 20 km) with a
-per-flight temperature deviation (`isa`).
+per-flight temperature deviation (`isa`); below 3 km the ambient temperature blends into the
+airport's. On ground (taxi) there is no aerodynamic load in the usage track (V = 0: k_L = 0,
+F_d = 0); the ground wind is modelled in the pre-flight check only.
 """
 
 from __future__ import annotations
