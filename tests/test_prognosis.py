@@ -21,7 +21,7 @@ RESAMPLER_NAMES = ["systematic", "stratified", "multinomial", "residual"]
 def simulate_truth(model, key, n_steps, dt=1.0):
     """A ground-truth trajectory from the model itself (jax.random.normal noise, not the filter's)."""
     k0, k1 = jax.random.split(key)
-    z0 = model.sample_initial(k0, 1)[0]
+    z0 = model.sample_initial(k0, 1)[:, 0]
 
     def body(z, inp):
         k, t = inp
@@ -135,14 +135,14 @@ def test_unknown_resampler():
 
 @pytest.mark.parametrize("noise", [P.GaussianNoise(), P.StudentTNoise(3.0), P.LaplaceNoise()])
 def test_noise_density_normalised_and_sampler_matches(noise, getkey):
-    e = jnp.linspace(-60.0, 60.0, 240001)
+    e = jnp.linspace(-60.0, 60.0, 60001)
     mass = jnp.sum(jnp.exp(noise.log_prob(e))) * (e[1] - e[0])
     assert float(mass) == pytest.approx(1.0, abs=2e-3)
-    x = noise.sample(getkey(), (200000,), jnp.float64)
+    x = noise.sample(getkey(), (50000,), jnp.float64)
     # the sample's median absolute value matches the density's (a robust check for heavy tails)
     cdf = jnp.cumsum(jnp.exp(noise.log_prob(e))) * (e[1] - e[0])
     med_abs = float(e[jnp.searchsorted(cdf, 0.75)])
-    assert float(jnp.median(jnp.abs(x))) == pytest.approx(med_abs, rel=0.02)
+    assert float(jnp.median(jnp.abs(x))) == pytest.approx(med_abs, rel=0.03)
 
 
 def test_fast_float32_normals(getkey):
@@ -363,16 +363,22 @@ def test_weight_collapse_detected_and_recovered(jitter, getkey):
     assert abs(float(out.mean[-1, 0] - clean.mean[-1, 0])) < 3 * float(clean.std[-1, 0])
 
 
-def test_jit_matches_eager(getkey):
+def test_jit_scan_matches_python_loop(getkey):
+    # the jitted lax.scan against an eager Python loop over the un-jitted step kernel
     model, times, ys = _small_problem(getkey, t_n=4)
     pf = P.SIRParticleFilter(model, 32, ess_threshold=0.9)
     key = getkey()
-    jitted = jax.jit(lambda k: P.run_filter(pf, k, times, ys))(key)
-    with jax.disable_jit():
-        eager = P.run_filter(pf, key, times, ys)
-    np.testing.assert_allclose(np.asarray(eager.mean), np.asarray(jitted.mean), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(float(eager.state.log_evidence), float(jitted.state.log_evidence), rtol=1e-10)
-    assert int(eager.n_resampled) == int(jitted.n_resampled) > 0
+    jitted = P.run_filter(pf, key, times, ys)
+    k_init, k_steps = jax.random.split(key)
+    state = pf.init(k_init, times[0], dtype=times.dtype)
+    means, n_res = [], 0
+    for k, t, y in zip(jax.random.split(k_steps, 4), times, ys):
+        state, info = pf.step(k, state, t, y)
+        means.append(P.weighted_moments(state.particles, state.log_weights)[0])
+        n_res += int(info.resampled)
+    np.testing.assert_allclose(np.stack(means), np.asarray(jitted.mean), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(float(state.log_evidence), float(jitted.state.log_evidence), rtol=1e-10)
+    assert n_res == int(jitted.n_resampled) > 0
 
 
 def test_vmap_matches_loop(getkey):

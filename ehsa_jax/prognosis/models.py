@@ -6,7 +6,9 @@ particle**; the filter vmaps them over particles and units, and draws their nois
 
 The interface (:class:`AbstractDegradationModel`):
 
-- ``sample_initial(key, n, dtype) -> (n, d)``: draws from the prior p(z_0);
+- ``sample_initial(key, n, dtype) -> (d, n)``: draws from the prior p(z_0), particles last
+  (the batch-last layout is several times faster on CPU than ``(n, d)``: reductions and
+  elementwise ops over a contiguous particle axis vectorise);
 - ``transition(z, eps, t, dt) -> z'``: one step from t to t + dt given a standard draw ``eps``
   of shape ``(noise_dim,)`` from ``process_noise``;
 - ``log_likelihood(y, z, t)``: log p(y | z) of one scalar measurement;
@@ -39,7 +41,7 @@ class AbstractDegradationModel(eqx.Module):
     def noise_dim(self) -> int:
         raise NotImplementedError
 
-    def sample_initial(self, key: PRNGKeyArray, n: int, dtype=None) -> Float[Array, "n d"]:
+    def sample_initial(self, key: PRNGKeyArray, n: int, dtype=None) -> Float[Array, "d n"]:
         raise NotImplementedError
 
     def transition(self, z: Float[Array, " d"], eps: Float[Array, " q"], t, dt) -> Float[Array, " d"]:
@@ -155,10 +157,10 @@ class ExpressionDegradation(AbstractDegradationModel):
 
     def sample_initial(self, key, n, dtype=None):
         dtype = self.dtype if dtype is None else dtype
-        e = jax.random.normal(key, (n, self.state_dim), dtype)
+        e = jax.random.normal(key, (self.state_dim, n), dtype)
         mean = jnp.concatenate([self.x0_mean[None], self.theta_mean]).astype(dtype)
         std = jnp.concatenate([self.x0_std[None], self.theta_std]).astype(dtype)
-        return mean[None, :] + std[None, :] * e
+        return mean[:, None] + std[:, None] * e
 
     def transition(self, z, eps, t, dt):
         x, theta = z[0], z[1:]

@@ -34,13 +34,13 @@ from .resampling import get_resampler
 class ParticleFilterState(NamedTuple):
     """Filter state of one unit at time ``t``.
 
-    - ``particles``: ``(N, d)`` augmented states z = [x, θ].
+    - ``particles``: ``(d, N)`` augmented states z = [x, θ], particles last (batch-last layout).
     - ``log_weights``: ``(N,)`` normalised log-weights (logsumexp = 0).
     - ``t``: time of the particles [h].
     - ``log_evidence``: accumulated log p(y_{1:k}) estimate.
     """
 
-    particles: Float[Array, "N d"]
+    particles: Float[Array, "d N"]
     log_weights: Float[Array, " N"]
     t: Float[Array, ""]
     log_evidence: Float[Array, ""]
@@ -63,7 +63,7 @@ class FilterOutput(NamedTuple):
     - ``mean``, ``std``: ``(T, d)`` weighted posterior mean and standard deviation after each update.
     - ``info``: :class:`ParticleFilterInfo` with ``(T,)`` leaves.
     - ``n_missing``, ``n_collapsed``, ``n_resampled``: counts over the run.
-    - ``states``: all ``T`` filter states (``(T, N, d)`` particles) if ``keep_states``, else None.
+    - ``states``: all ``T`` filter states (``(T, d, N)`` particles) if ``keep_states``, else None.
     """
 
     state: ParticleFilterState
@@ -82,11 +82,11 @@ def effective_sample_size(log_weights: Float[Array, " N"]) -> Float[Array, ""]:
     return jnp.exp(-jax.scipy.special.logsumexp(2.0 * lw))
 
 
-def weighted_moments(particles: Float[Array, "N d"], log_weights: Float[Array, " N"]):
-    """Weighted mean and standard deviation ``(d,)`` of a particle set with normalised log-weights."""
-    w = jnp.exp(log_weights)[:, None]
-    mean = jnp.sum(w * particles, axis=0)
-    var = jnp.sum(w * (particles - mean[None, :]) ** 2, axis=0)
+def weighted_moments(particles: Float[Array, "d N"], log_weights: Float[Array, " N"]):
+    """Weighted mean and standard deviation ``(d,)`` of a particle set ``(d, N)`` with normalised log-weights."""
+    w = jnp.exp(log_weights)[None, :]
+    mean = jnp.sum(w * particles, axis=1)
+    var = jnp.sum(w * (particles - mean[:, None]) ** 2, axis=1)
     return mean, jnp.sqrt(jnp.maximum(var, 0.0))
 
 
@@ -129,10 +129,10 @@ class SIRParticleFilter(eqx.Module):
             log_evidence=jnp.zeros((), dtype),
         )
 
-    def propagate(self, key: PRNGKeyArray, particles: Float[Array, "N d"], t, dt) -> Float[Array, "N d"]:
+    def propagate(self, key: PRNGKeyArray, particles: Float[Array, "d N"], t, dt) -> Float[Array, "d N"]:
         """Move every particle one step ``t -> t + dt`` with bulk-drawn process noise."""
-        eps = self.model.process_noise.sample(key, (particles.shape[0], self.model.noise_dim), particles.dtype)
-        return jax.vmap(self.model.transition, in_axes=(0, 0, None, None))(particles, eps, t, dt)
+        eps = self.model.process_noise.sample(key, (self.model.noise_dim, particles.shape[1]), particles.dtype)
+        return jax.vmap(self.model.transition, in_axes=(1, 1, None, None), out_axes=1)(particles, eps, t, dt)
 
     def step(
         self, key: PRNGKeyArray, state: ParticleFilterState, t, y
@@ -147,29 +147,33 @@ class SIRParticleFilter(eqx.Module):
 
         missing = ~jnp.isfinite(y)
         y_safe = jnp.where(missing, jnp.zeros_like(y), y)
-        ll = jax.vmap(self.model.log_likelihood, in_axes=(None, 0, None))(y_safe, z, t)
+        ll = jax.vmap(self.model.log_likelihood, in_axes=(None, 1, None))(y_safe, z, t)
         ll = jnp.where(jnp.isnan(ll), -jnp.inf, ll)
         joint = state.log_weights + ll
-        lse = jax.scipy.special.logsumexp(joint)
-        collapsed = ~missing & ~jnp.isfinite(lse)
+        # one exp for the normaliser, one for the final weights (the hot loop is exp/RNG bound)
+        m = jnp.max(joint)
+        collapsed = ~missing & ~jnp.isfinite(m)
         use = ~missing & ~collapsed
-        uniform = jnp.full((n,), -jnp.log(jnp.asarray(n, dtype)))
-        lw = jnp.where(use, joint - jnp.where(use, lse, 0.0), jnp.where(collapsed, uniform, state.log_weights))
-        inc = jnp.where(use, lse, jnp.zeros_like(lse))
+        e = jnp.exp(joint - jnp.where(use, m, 0.0))
+        lse = jnp.where(use, m + jnp.log(jnp.sum(e)), 0.0)
+        log_n = jnp.log(jnp.asarray(n, dtype))
+        lw = jnp.where(use, joint - lse, jnp.where(collapsed, -log_n, state.log_weights))
+        inc = lse
 
         if self.jitter > 0.0:
             _, sd = weighted_moments(z, lw)
-            jit = self.jitter * sd[None, :] * jax.random.normal(k_jit, z.shape, dtype)
+            jit = self.jitter * sd[:, None] * jax.random.normal(k_jit, z.shape, dtype)
             z = jnp.where(collapsed, z + jit, z)
 
-        ess = effective_sample_size(lw)
+        w = jnp.exp(lw)
+        ess = 1.0 / jnp.sum(w * w)
         do_resample = ess < self.ess_threshold * n
         resampler = get_resampler(self.resampling)
 
         def _resample(args):
             zz, _ = args
-            idx = resampler(k_res, jnp.exp(lw), n)
-            return zz[idx], uniform
+            idx = resampler(k_res, w, n)
+            return zz[:, idx], jnp.full((n,), -log_n)
 
         z, lw = jax.lax.cond(do_resample, _resample, lambda a: a, (z, lw))
         new = ParticleFilterState(particles=z, log_weights=lw, t=t, log_evidence=state.log_evidence + inc)

@@ -128,7 +128,7 @@ def predict_rul(
         raise ValueError(f"interval must be in (0, 1), got {interval}")
     z0 = state.particles
     dtype = z0.dtype
-    n = z0.shape[0]
+    n = z0.shape[1]
     w = jnp.exp(state.log_weights)
     w = w / jnp.sum(w)
     dt_a = jnp.asarray(dt, dtype)
@@ -138,14 +138,14 @@ def predict_rul(
     big = jnp.asarray(n_steps * dt, dtype)  # the horizon K dt, where censored samples are put
 
     def indicator(z):
-        return sign * jax.vmap(model.indicator)(z)
+        return sign * jax.vmap(model.indicator, in_axes=1)(z)
 
     def body(carry, inp):
         z, run_max, rul = carry
         k, step = inp
         t = state.t + step.astype(dtype) * dt_a
-        eps = model.process_noise.sample(k, (n, model.noise_dim), dtype)
-        z = jax.vmap(model.transition, in_axes=(0, 0, None, None))(z, eps, t, dt_a)
+        eps = model.process_noise.sample(k, (model.noise_dim, n), dtype)
+        z = jax.vmap(model.transition, in_axes=(1, 1, None, None), out_axes=1)(z, eps, t, dt_a)
         run_max = jnp.maximum(run_max, indicator(z))
         lead = (step + 1).astype(dtype) * dt_a
         rul = jnp.where(jnp.isinf(rul) & (run_max >= thr), lead, rul)
