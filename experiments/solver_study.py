@@ -1,0 +1,120 @@
+"""Solver study: the default fixed step against a tight reference, and the speed of each scheme.
+
+For each scheme of `ehsa_jax.simulate` (Heun and RK4 hand-driven, Heun through diffrax's
+``step`` and through one ``diffeqsolve`` per tick) at dt = 1e-4 s, and Heun at 2e-4 s and 5e-5 s:
+the largest rod-position error against the reference (RK4 at dt / 100 = 1e-6 s) over the
+closed-loop validation responses (1 mm and 20 mm steps, 2 Hz sines of 2 mm and 30 mm),
+relative to the command amplitude, and the wall time per simulated second of one pair.
+Writes ``out/solver_study/solver_study.json`` and a figure of the error traces; prints JSON lines
+and a table.
+
+    python experiments/solver_study.py [--quick]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ehsa_jax import simulate as sim  # noqa: E402
+from ehsa_jax import validate as V  # noqa: E402
+from ehsa_jax.config import load_pair  # noqa: E402
+
+
+def speed(params, solver, dt, seconds=1.0, repeats=3):
+    """Median wall seconds per simulated second (one pair, float64, 2 Hz sine), compile apart."""
+    from ehsa_jax import responses as R
+
+    cmd, _ = R.sine_command(params, 2e-3, duration_s=seconds)
+    inp = R.command_inputs(params, cmd)
+    key = jax.random.key(0)
+    jax.block_until_ready(sim.simulate(params, inp, key, solver=solver, dt=dt).final_state)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(sim.simulate(params, inp, key, solver=solver, dt=dt).final_state)
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) / seconds
+
+
+def main(quick: bool = False):
+    params = load_pair()
+    key = jax.random.key(7)
+    ref = V.closed_loop(params, key, solver="reference")
+    cases = [("heun", 1e-4), ("rk4", 1e-4), ("diffrax_heun", 1e-4), ("diffeqsolve", 1e-4), ("heun", 5e-5)]
+    if not quick:
+        cases.append(("heun", 2e-4))
+    rows = []
+    traces = {}
+    for solver, dt in cases:
+        try:
+            res = V.closed_loop(params, key, solver=solver) if dt == sim.DT else _closed_loop_dt(params, key, solver, dt)
+        except ValueError as err:
+            rows.append(dict(solver=solver, dt_s=dt, error=str(err)))
+            continue
+        errs = {k: float(np.max(np.abs(res[k]["y"] - ref[k]["y"]))) / res[k]["amp"] for k in res}
+        failed = any(res[k]["failed"] for k in res)
+        wall = speed(params, solver, dt, seconds=0.5 if quick else 1.0)
+        rows.append(dict(solver=solver, dt_s=dt, fixed_step_error_rel=max(errs.values()), by_response=errs,
+                         wall_s_per_sim_s=wall, rtf_b1_float64=1.0 / wall, failed=failed))
+        traces[f"{solver} dt={dt:g}"] = {k: res[k]["y"] - ref[k]["y"] for k in res}
+    out = Path("out/solver_study")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "solver_study.json").write_text(json.dumps(rows, indent=2))
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    t = ref["step_small"]["t"]
+    for ax, name in zip(axes.ravel(), ref):
+        for label, tr in traces.items():
+            ax.plot(t, tr[name] / ref[name]["amp"] * 100, label=label, lw=0.8)
+        ax.set(title=name, ylabel="error [% of amplitude]")
+        ax.grid(alpha=0.3)
+    axes[1, 0].set_xlabel("time [s]")
+    axes[1, 1].set_xlabel("time [s]")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "solver_study.png", dpi=110)
+    for r in rows:
+        print(json.dumps(r))
+    print(f"\n{'solver':<14}{'dt [s]':>9}{'max err [%]':>13}{'RTF b1 f64':>12}")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['solver']:<14}{r['dt_s']:>9.0e}  {r['error']}")
+        else:
+            print(f"{r['solver']:<14}{r['dt_s']:>9.0e}{100 * r['fixed_step_error_rel']:>13.4f}{r['rtf_b1_float64']:>12.1f}")
+    return rows
+
+
+def _closed_loop_dt(params, key, solver, dt):
+    """`validate.closed_loop` at another step (the engine takes ``dt`` directly)."""
+    from ehsa_jax import responses as R
+
+    specs = [("step_small", "step", 1.0e-3), ("step_large", "step", 20.0e-3),
+             ("sine_small", "sine", 2.0e-3), ("sine_large", "sine", 30.0e-3)]
+    out = {}
+    cmds = []
+    for _, kind, amp in specs:
+        c, t = (R.step_command(params, amp, duration_s=1.5) if kind == "step" else R.sine_command(params, amp, duration_s=1.5))
+        cmds.append(c)
+    batch = jax.tree.map(lambda *a: jnp.stack(a), *[R.command_inputs(params, c) for c in cmds])
+    res = sim.simulate_batch(params, batch, jax.random.split(key, len(specs)), solver=solver, dt=dt)
+    for k, (name, kind, amp) in enumerate(specs):
+        out[name] = dict(t=np.asarray(t), cmd=np.asarray(cmds[k]), y=np.asarray(res.virtual["y_rel"][k, :, 0]), amp=amp,
+                         kind=kind, failed=bool(res.failed[k]))
+    return out
+
+
+if __name__ == "__main__":
+    main(quick="--quick" in sys.argv)
