@@ -27,6 +27,8 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+import math
+
 import diffrax
 import equinox as eqx
 import jax
@@ -53,7 +55,8 @@ class SimResult(eqx.Module):
     """Result of `simulate` (leading axis ``B`` for `simulate_batch`).
 
     - ``signals``: measured signals at the controller rate, as the ECU reads them (noise + ADC):
-      ``lvdt`` [m], ``spool_lvt`` [m], ``dp`` [Pa], ``solenoid_current`` [A], ``mode_lvt`` [m],
+      ``lvdt`` [m], ``spool_lvt`` [m], ``dp`` [Pa], ``solenoid_current`` [A], ``solenoid_voltage`` [V],
+      ``mode_lvt`` [m],
       each ``(T, 2)``; ``coil_current`` [A] and ``coil_voltage`` [V], ``(T, 2, 2)`` (actuator × lane).
     - ``virtual``: true (noiseless) signals at the ticks (rod and surface positions, pressures,
       spool, jet, forces), ``(T, 2)`` per actuator or ``(T,)`` for the surface.
@@ -76,11 +79,19 @@ class SimResult(eqx.Module):
 
 
 def n_substeps(params: PairParams, dt: float) -> int:
-    """Number of integration steps per controller tick (static)."""
-    n = round(1.0 / (params.controller.rate_hz * dt))
-    if n < 1 or abs(n * dt * params.controller.rate_hz - 1.0) > 1e-9:
-        raise ValueError(f"dt = {dt} s must divide the controller period 1/{params.controller.rate_hz} s")
-    return n
+    """Number of integration steps per controller tick (static): the fewest whose step is <= ``dt``.
+
+    The step actually taken is the controller period divided by this number (`step_size`), so a
+    rate such as 350 Hz works with the default dt = 1e-4 s (29 steps of 9.85e-5 s).
+    """
+    if not dt > 0:
+        raise ValueError(f"dt = {dt} s must be positive")
+    return max(1, math.ceil(1.0 / (params.controller.rate_hz * dt) - 1e-9))
+
+
+def step_size(params: PairParams, dt: float) -> float:
+    """The integration step taken for a requested maximum step ``dt`` [s]."""
+    return 1.0 / (params.controller.rate_hz * n_substeps(params, dt))
 
 
 def drive_at(params: PairParams, inp_k: PairInputs, i_cmd) -> pair.Drive:
@@ -179,6 +190,7 @@ def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, current, *, dt
     batch = keys.shape[0]
     p_axis = _params_axis(params, batch)
     n_sub = n_substeps(params, dt)
+    dt = step_size(params, dt)
     f = _field
     params_e = _engine_params(params, p_axis == 0)
     dtype = y0.dtype

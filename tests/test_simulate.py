@@ -184,5 +184,15 @@ def test_bad_inputs_raise(params, getkey):
         sim.simulate(params, inp, getkey())
     with pytest.raises(ValueError, match="unknown solver"):
         sim.simulate(params, R.command_inputs(params, jnp.zeros(10)), getkey(), solver="euler")
-    with pytest.raises(ValueError, match="must divide the controller period"):
-        sim.simulate(params, R.command_inputs(params, jnp.zeros(10)), getkey(), dt=3e-4)
+    with pytest.raises(ValueError, match="must be positive"):
+        sim.simulate(params, R.command_inputs(params, jnp.zeros(10)), getkey(), dt=-1e-4)
+
+
+def test_controller_rate_is_configurable(quiet, getkey):
+    # 350 Hz (PHYSICS.md §1.9): 29 steps of 9.85e-5 s per tick; the loop still tracks a step.
+    slow = eqx.tree_at(lambda p: p.controller, quiet, type(quiet.controller)(
+        **{**quiet.controller.__dict__, "rate_hz": 350.0}))
+    assert sim.n_substeps(slow, sim.DT) == 29
+    cmd = jnp.where(jnp.arange(175) >= 10, 1e-3, 0.0)
+    res = sim.simulate(slow, R.command_inputs(slow, cmd), getkey())
+    assert abs(float(res.virtual["y_rel"][-1, 0]) - 1e-3) < 5e-5

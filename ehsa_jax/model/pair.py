@@ -244,6 +244,7 @@ def outputs(params: PairParams, y, drive: Drive):
         coil_current=currents,
         coil_voltage=voltages,
         solenoid_current=act[ACT.IS],
+        solenoid_voltage=hyd.solenoid_voltage(ap.solenoid, drive.solenoid_on),
         mode_lvt=act[ACT.XM],
     )
     p1, p2, xv = act[ACT.P1], act[ACT.P2], act[ACT.XV]

@@ -32,7 +32,8 @@ def quantize(x, full_range, bits):
     return jnp.clip(q * jnp.round(x / q), -full_range, full_range)
 
 
-NOISE_FIELDS = ("lvdt", "spool_lvt", "dp", "coil_current", "coil_voltage", "solenoid_current", "mode_lvt")
+NOISE_FIELDS = ("lvdt", "spool_lvt", "dp", "coil_current", "coil_voltage", "solenoid_current", "solenoid_voltage",
+                "mode_lvt")
 
 
 def sample(key, se: SensorParams, raw: dict, dtype) -> dict:
@@ -51,6 +52,7 @@ def sample(key, se: SensorParams, raw: dict, dtype) -> dict:
         "coil_current": se.current_noise,
         "coil_voltage": se.voltage_noise,
         "solenoid_current": se.sol_current_noise,
+        "solenoid_voltage": se.voltage_noise,
         "mode_lvt": se.mode_lvt_noise,
     }
     sizes = [raw[name].size for name in NOISE_FIELDS]
