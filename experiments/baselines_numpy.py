@@ -79,11 +79,17 @@ def noise_free(params):
 
 
 def ramp(u, eps):
-    return 0.5 * (u + np.sqrt(u * u + eps * eps))
+    q = (u + eps) * (u + eps) * (0.25 / eps)
+    return np.where(u >= eps, u, np.where(u <= -eps, 0.0, q))
+
+
+def ramp_slope(u, eps):
+    return np.clip((u + eps) * (0.5 / eps), 0.0, 1.0)
 
 
 def smooth_abs(u, eps):
-    return np.sqrt(u * u + eps * eps) - eps
+    a = np.abs(u)
+    return np.where(a >= eps, a - 0.5 * eps, u * u * (0.5 / eps))
 
 
 def dead_zone(u, half_width, eps):
@@ -91,9 +97,7 @@ def dead_zone(u, half_width, eps):
 
 
 def dead_zone_slope(u, half_width, eps):
-    a = u - half_width
-    b = -u - half_width
-    return 0.5 * (1.0 + a / np.sqrt(a * a + eps * eps)) + 0.5 * (1.0 + b / np.sqrt(b * b + eps * eps))
+    return ramp_slope(u - half_width, eps) + ramp_slope(-u - half_width, eps)
 
 
 def ssqrt(dp, dp_tr):

@@ -163,7 +163,7 @@ def mode_open_fraction(mv: ModeValveParams, x_m):
     The holes start to uncover at 30 % of the stroke and are fully open at 90 % (circular-segment
     area approximated by a C¹ smoothstep).
     """
-    return smoothstep01((x_m / mv.stroke - 0.3) / 0.6)
+    return smoothstep01((x_m * (1.0 / mv.stroke) - 0.3) * (1.0 / 0.6))
 
 
 def standby_flows(mv: ModeValveParams, p1, p2, s_open, area):
@@ -173,7 +173,7 @@ def standby_flows(mv: ModeValveParams, p1, p2, s_open, area):
     Q_c,k = g_c ⟨p_sb − p_k⟩ from the damped-mode reservoir, both active as the mode valve closes.
     """
     closed = 1.0 - s_open
-    g_d = area * area / mv.c_damp
+    g_d = area * area * (1.0 / mv.c_damp)
     q_d = closed * g_d * (p2 - p1)
     q_c1 = closed * mv.g_check * ramp(mv.p_standby - p1, 1e4)
     q_c2 = closed * mv.g_check * ramp(mv.p_standby - p2, 1e4)
@@ -188,12 +188,12 @@ def mode_valve_acceleration(mv: ModeValveParams, x_m, v_m, p_pilot, p_r):
     eps = 1e-3 * mv.stroke
     f_stop = mv.k_stop * (ramp(x_m - mv.stroke, eps) - ramp(-x_m, eps))
     f = (p_pilot - p_r) * mv.piston_area - mv.preload - mv.k_spring * x_m - mv.damping * v_m - f_stop
-    return f / mv.mass
+    return f * (1.0 / mv.mass)
 
 
 def pilot_pressure_rate(mv: ModeValveParams, p_pilot, s_solenoid, p_s, p_r):
     r"""Pilot chamber pressure rate ṗ = (p_r + (p_s − p_r) s_sol − p) / τ_pilot [Pa/s]."""
-    return (p_r + (p_s - p_r) * s_solenoid - p_pilot) / mv.tau_pilot
+    return (p_r + (p_s - p_r) * s_solenoid - p_pilot) * (1.0 / mv.tau_pilot)
 
 
 def solenoid_rates(sv: SolenoidParams, i_s, x_s, energized):
@@ -205,13 +205,13 @@ def solenoid_rates(sv: SolenoidParams, i_s, x_s, energized):
 
     **Returns:** ``(di_s, dx_s, s_open)`` [A/s], [m/s] and the poppet opening fraction [-].
     """
-    di = (sv.voltage * energized - sv.resistance * i_s) / sv.inductance
+    di = (sv.voltage * energized - sv.resistance * i_s) * (1.0 / sv.inductance)
     eps = 1e-3 * sv.stroke
     k_stop = 8.0 * sv.k_spring
     f_stop = k_stop * (ramp(x_s - sv.stroke, eps) - ramp(-x_s, eps))
     f = sv.k_mag * i_s * i_s - sv.preload - sv.k_spring * x_s - f_stop
-    dx = dead_zone(f, sv.f_static, 0.02 * sv.f_static + 1e-3) / sv.damping
-    s_open = smoothstep01(x_s / sv.stroke)
+    dx = dead_zone(f, sv.f_static, 0.02 * sv.f_static + 1e-3) * (1.0 / sv.damping)
+    s_open = smoothstep01(x_s * (1.0 / sv.stroke))
     return di, dx, s_open
 
 

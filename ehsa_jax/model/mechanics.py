@@ -35,7 +35,7 @@ def seal_friction(se: SealParams, z, v, f_coulomb):
     **Returns:** ``(F_fr [N], ż [m/s])`` for relative velocity ``v`` = ẏ_r − ẏ_b [m/s] and bristle
     deflection ``z`` [m].
     """
-    g = f_coulomb * (1.0 + (se.static_ratio - 1.0) * jnp.exp(-((v / se.v_stribeck) ** 2)))
+    g = f_coulomb * (1.0 + (se.static_ratio - 1.0) * jnp.exp(-((v * (1.0 / se.v_stribeck)) ** 2)))
     dz = v - se.sigma0 * smooth_abs(v, 1e-6) * z / g
     return se.sigma0 * z + se.viscous * v, dz
 
@@ -63,8 +63,8 @@ def actuator_accelerations(me: MechanicsParams, y_b, v_b, f_hyd, f_fr, f_conn, f
     m_b ÿ_b = −k_st y_b − c_st ẏ_b − F_h + F_fr − F_stop − m_b a_vib,
     m_r ÿ_r = F_h − F_fr − F_c + F_stop − m_r a_vib.
     """
-    a_b = (-me.k_mount * y_b - me.c_mount * v_b - f_hyd + f_fr - f_stop) / me.m_body - a_vib
-    a_r = (f_hyd - f_fr - f_conn + f_stop) / me.m_rod - a_vib
+    a_b = (-me.k_mount * y_b - me.c_mount * v_b - f_hyd + f_fr - f_stop) * (1.0 / me.m_body) - a_vib
+    a_r = (f_hyd - f_fr - f_conn + f_stop) * (1.0 / me.m_rod) - a_vib
     return a_b, a_r
 
 

@@ -123,9 +123,11 @@ def servovalve_rates(ap: ActuatorParams, i1, i2, ie, th, om, xv, i_cmd, lane, p1
     """
     tm, fs, jet, sp, mt, hy = ap.torque_motor, ap.first_stage, ap.jet, ap.spool, ap.metering, ap.hydraulics
     c1, c2 = _coil_commands(i_cmd, lane)
-    di1 = (c1 - i1) / tm.tau_amp
-    di2 = (c2 - i2) / tm.tau_amp
-    die = (i1 + i2 - ie) / tm.tau_eddy
+    # Reciprocals of parameters first: they are small arrays, the states are (2, batch).
+    inv_amp = 1.0 / tm.tau_amp
+    di1 = (c1 - i1) * inv_amp
+    di2 = (c2 - i2) * inv_amp
+    die = (i1 + i2 - ie) * (1.0 / tm.tau_eddy)
     t_motor = tmo.torque(tm, th, tm.turns * ie, temp)
     x_j = sv.jet_deflection(fs, th)
     pa_bl, pb_bl = sv.blocked_receiver_pressures(jet, x_j, p_s, p_r)

@@ -20,7 +20,7 @@ def lvdt_filter_rates(se: SensorParams, f1, f2, y_rel):
 
 def first_order_rate(tau, f, u):
     r"""First-order lag ḟ = (u − f)/τ [units of u per s]."""
-    return (u - f) / tau
+    return (u - f) * (1.0 / tau)
 
 
 def quantize(x, full_range, bits):

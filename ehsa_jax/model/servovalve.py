@@ -99,7 +99,7 @@ def armature_acceleration(fs: FirstStageParams, theta, omega, x_v, t_motor, stop
     th_lo = (-fs.x_j_max - fs.x_j0) / fs.r_j
     t_stop = fs.k_stop * (ramp(theta - th_hi, stop_eps) - ramp(th_lo - theta, stop_eps))
     t_net = t_motor - fs.damping * omega - fs.k_flexure * theta - fs.r_f * feedback_force(fs, theta, x_v) - t_stop
-    return t_net / fs.inertia
+    return t_net * (1.0 / fs.inertia)
 
 
 def flow_force(sp: SpoolParams, width, x_v, dp_metering):

@@ -11,28 +11,37 @@ import jax.numpy as jnp
 
 
 def ramp(u, eps):
-    r"""Smooth ramp ⟨u⟩ = max(u, 0) ≈ ½ (u + sqrt(u² + ε²)) [units of u]."""
-    return 0.5 * (u + jnp.sqrt(u * u + eps * eps))
+    r"""Smooth ramp ⟨u⟩ ≈ max(u, 0), C¹: 0 for u ≤ −ε, (u + ε)²/(4ε) for |u| < ε, u for u ≥ ε [units of u].
+
+    Exact outside ±ε. A quadratic blend rather than ½(u + sqrt(u² + ε²)): no square root,
+    which matters because the model evaluates some forty of these per step.
+    """
+    q = (u + eps) * (u + eps) * (0.25 / eps)
+    return jnp.where(u >= eps, u, jnp.where(u <= -eps, 0.0, q))
+
+
+def ramp_slope(u, eps):
+    r"""d⟨u⟩/du ∈ [0, 1] of `ramp`: clip((u + ε)/(2ε), 0, 1) [-]."""
+    return jnp.clip((u + eps) * (0.5 / eps), 0.0, 1.0)
 
 
 def smooth_abs(u, eps):
-    r"""|u| ≈ sqrt(u² + ε²) − ε, exact at 0 and within ε of |u| [units of u]."""
-    return jnp.sqrt(u * u + eps * eps) - eps
+    r"""|u| smoothed, C¹: u²/(2ε) for |u| < ε, |u| − ε/2 beyond (Huber) [units of u]."""
+    a = jnp.abs(u)
+    return jnp.where(a >= eps, a - 0.5 * eps, u * u * (0.5 / eps))
 
 
 def dead_zone(u, half_width, eps):
     r"""Smooth dead zone dz(u) = ⟨u − b⟩ − ⟨−u − b⟩ with b = ``half_width`` [units of u].
 
-    Identity for b = 0 (up to ε), zero inside |u| < b.
+    Exactly the identity for b = 0, exactly zero inside |u| < b − ε.
     """
     return ramp(u - half_width, eps) - ramp(-u - half_width, eps)
 
 
 def dead_zone_slope(u, half_width, eps):
     r"""d dz / du ∈ [0, 1]: 1 in contact, 0 inside the free play [-]."""
-    a = u - half_width
-    b = -u - half_width
-    return 0.5 * (1.0 + a / jnp.sqrt(a * a + eps * eps)) + 0.5 * (1.0 + b / jnp.sqrt(b * b + eps * eps))
+    return ramp_slope(u - half_width, eps) + ramp_slope(-u - half_width, eps)
 
 
 def ssqrt(dp, dp_tr):
