@@ -56,8 +56,13 @@ def _batch_inputs(params, batch, duration_s):
     return jax.tree.map(lambda a: jnp.broadcast_to(a, (batch,) + a.shape), inp)
 
 
-def rtf(params, batch, duration_s, repeats, *, sharded=False):
-    """Aggregate RTF and compile time of ``simulate_batch`` for ``batch`` pairs."""
+def rtf(params, batch, duration_s, repeats, *, sharded=False, record=True):
+    """Aggregate RTF and compile time of ``simulate_batch`` for ``batch`` pairs.
+
+    ``record=True`` stores every measured and virtual signal at 1 kHz (the default of
+    `simulate`); ``record=False`` keeps only the final state, as a campaign that streams its
+    features through an accumulator does.
+    """
     inputs = _batch_inputs(params, batch, duration_s)
     keys = jax.random.split(jax.random.key(0), batch)
     if sharded:
@@ -68,7 +73,7 @@ def rtf(params, batch, duration_s, repeats, *, sharded=False):
         inputs, keys = jax.device_put((inputs, keys), dev)
 
     def fn():
-        return sim.simulate_batch(params, inputs, keys).final_state
+        return sim.simulate_batch(params, inputs, keys, record=record).final_state
 
     run, comp = _timed(fn, repeats)
     return duration_s * batch / run, comp
@@ -112,9 +117,14 @@ def run(quick: bool = False) -> list[dict]:
         comp_all.append(comp)
         name = "rtf_b1" if b == 1 else f"rtf_aggregate_b{b}"
         out.append(_record(name, value, "x real time", batch=b, dtype="float32", solver=sim.SOLVER, dt_s=sim.DT))
+    value, _ = rtf(params, 1000, dur / 2, 3, record=False)
+    out.append(_record("rtf_aggregate_b1000_streaming", value, "x real time", batch=1000,
+                       note="record=False: final state only, as when features stream through an accumulator"))
     if len(jax.devices()) >= 2:
         value, comp = rtf(params, 2000, dur / 2, 3, sharded=True)
         out.append(_record("rtf_aggregate_2cores", value, "x real time", batch=2000, devices=len(jax.devices())))
+        value, comp = rtf(params, 2000, dur / 2, 3, sharded=True, record=False)
+        out.append(_record("rtf_aggregate_2cores_streaming", value, "x real time", batch=2000, devices=len(jax.devices())))
     out.append(_record("compile_s", max(comp_all), "s", note="largest compile time over the batch sizes"))
     out.append(_record("ceiling_rtf_aggregate_b1000", ceiling(params, 1000, dur / 2, 3), "x real time",
                        note="bare Heun loop, same state size, ticks and layout"))
