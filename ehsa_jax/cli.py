@@ -1,4 +1,4 @@
-"""`ehsa-jax` command line: validate (and, as they land, fleet, calibrate).
+"""`ehsa-jax` command line: validate, fleet, calibrate, bench.
 
 The CLI is the one place (with tests/conftest.py) that sets JAX configuration: float64 for
 validation and calibration.
@@ -30,7 +30,33 @@ def _validate(args) -> int:
     return 0 if out["all_pass"] else 1
 
 
+# Subcommands with their own argument parsers, delegated whole.
+DELEGATED = {
+    "fleet": ("ehsa_jax.fleet_cli", "simulate the fleet campaign and write its dataset (see `ehsa-jax fleet -h`)"),
+    "calibrate": ("ehsa_jax.calibrate_cli", "calibrate a unit's parameters against rig data (see `ehsa-jax calibrate -h`)"),
+}
+
+
+def _bench(argv) -> int:
+    import runpy
+
+    script = Path(__file__).resolve().parents[1] / "experiments" / "benchmark.py"
+    if not script.exists():
+        print(f"benchmark script not found: {script} (it ships with the repository, not the wheel)", file=sys.stderr)
+        return 2
+    sys.argv = [str(script), *argv]
+    runpy.run_path(str(script), run_name="__main__")
+    return 0
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in DELEGATED:
+        import importlib
+
+        return int(importlib.import_module(DELEGATED[argv[0]][0]).main(argv[1:]) or 0)
+    if argv and argv[0] == "bench":
+        return _bench(argv[1:])
     parser = argparse.ArgumentParser(prog="ehsa-jax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -41,6 +67,9 @@ def main(argv=None) -> int:
     v.add_argument("--no-figures", action="store_true")
     v.add_argument("--no-solver-study", action="store_true", help="skip the reference-solver comparison (slow)")
     v.set_defaults(func=_validate)
+    for name, (_, text) in DELEGATED.items():
+        sub.add_parser(name, help=text, add_help=False)
+    sub.add_parser("bench", help="run experiments/benchmark.py (--only SECTION,... --quick)", add_help=False)
 
     args = parser.parse_args(argv)
     return args.func(args)
