@@ -412,6 +412,7 @@ class PrognosticMetrics(NamedTuple):
     mean_spread: Array
 
 
+@eqx.filter_jit
 def prognostic_metrics(
     times: Float[Array, " P"],
     samples: Float[Array, "P N"],

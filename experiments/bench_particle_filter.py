@@ -48,6 +48,9 @@ T_FILTER = 20
 T_PREDICT = 60
 DT = 1.0
 THRESHOLD = 1.0
+# units are vmapped in chunks of about this many particles (lax.map over chunks), so that one
+# chunk's working set (~20 live arrays of 4 bytes per particle) stays in the 2 MiB L2 cache
+CHUNK_PARTICLES = 16_384
 
 # model: x' = x + a e^{b t}(e^{b dt} - 1) + sx sqrt(dt) e ; (a, b) random walk ; y = x + sy v
 PRIOR = dict(x0_mean=0.1, x0_std=0.02, theta_mean=[0.1, 0.02], theta_std=[0.02, 0.003])
@@ -76,7 +79,7 @@ def synthetic_measurements(n_units: int, seed: int = 0):
 # ------------------------------------------------------------------------------------------
 
 
-def make_jax_runner(n_particles: int, n_units: int):
+def make_jax_runner(n_particles: int, n_units: int, chunk_particles: int = CHUNK_PARTICLES):
     """A compiled function (key_data (U, 2), ys (U, T)) -> mean RUL (U,), and its compile time [s]."""
     model = make_model(jnp.float32)
     pred_model = model.with_frozen_params()
@@ -92,9 +95,14 @@ def make_jax_runner(n_particles: int, n_units: int):
         rul = P.predict_rul(pred_model, k_p, out.state, hz, dt=DT, n_steps=T_PREDICT)
         return rul.mean
 
-    batched = jax.vmap(one_unit)
     devices = jax.devices()
     n_dev = len(devices)
+    local_units = n_units // n_dev if (n_dev > 1 and n_units % n_dev == 0) else n_units
+    chunk = max(1, min(local_units, chunk_particles // n_particles))
+
+    def batched(kd, y):
+        return jax.lax.map(lambda a: one_unit(*a), (kd, y), batch_size=chunk)
+
     if n_dev > 1 and n_units % n_dev == 0:
         mesh = Mesh(np.asarray(devices), ("u",))
         spec = PartitionSpec("u")

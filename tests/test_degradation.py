@@ -77,7 +77,8 @@ def exp_data():
 
 def test_recovers_exponential_law(exp_data):
     t, y, truth = exp_data
-    res = D.symbolic_regression(jax.random.key(0), t, y)
+    # cores up to 4 nodes suffice for c0 + c1 exp(c2 t) (core exp(c t)); smaller = faster test
+    res = D.symbolic_regression(jax.random.key(0), t, y, max_size=5, max_core_size=4)
     m = res.model
     assert m.tree == EXP_AFFINE, str(m)
     c0, c1, c2 = (float(v) for v in m.consts)
@@ -105,7 +106,7 @@ def test_recovers_power_law():
     t = np.linspace(1.0, 200.0, 120)
     truth = lambda t: 0.05 + 0.003 * t**1.5
     y = truth(t) + 0.05 * rng.standard_normal(t.size)
-    m = D.symbolic_regression(jax.random.key(2), t, y).model
+    m = D.symbolic_regression(jax.random.key(2), t, y, max_size=5, max_core_size=4).model
     # a power of t, simple (c t^b or c0 + c1 t^b: the 0.05 offset is at the noise level), and
     # accurate: the exponent is found to within a few percent
     assert "pow" in repr(m.tree) and m.size <= 7, str(m)
@@ -137,8 +138,12 @@ def test_windowed_rls_equals_weighted_least_squares():
     y = 1.0 + 0.5 * t + 0.1 * rng.standard_normal(n)
     y[[10, 33]] = np.nan  # missing samples are skipped (they occupy no window slot)
     theta0, p0 = np.array([0.0, 0.0]), np.array([10.0, 10.0])
-    rls = D.WindowedRLS(lambda tt, th: th[0] + th[1] * tt, jnp.asarray(theta0), jnp.asarray(p0), window=w, forgetting=lam)
+    f = lambda tt, th: th[0] + th[1] * tt
+    rls = D.WindowedRLS(f, jnp.asarray(theta0), jnp.asarray(p0), window=w, forgetting=lam, relinearise=False)
     thetas = np.asarray(rls.run(jnp.asarray(t), jnp.asarray(y)))
+    # re-linearising the window is the same estimator for a linear model (one Gauss-Newton step is exact)
+    rls_gn = D.WindowedRLS(f, jnp.asarray(theta0), jnp.asarray(p0), window=w, forgetting=lam)
+    np.testing.assert_allclose(np.asarray(rls_gn.run(jnp.asarray(t), jnp.asarray(y))), thetas, rtol=1e-8, atol=1e-10)
     ok_idx = np.flatnonzero(np.isfinite(y))
     for k_pos, k in enumerate(ok_idx):
         win = ok_idx[max(0, k_pos - w + 1) : k_pos + 1]
@@ -168,6 +173,10 @@ def test_windowed_rls_tracks_a_change_in_a_nonlinear_model():
     # once the window holds only post-change data, the fit explains it
     pred = np.asarray(jax.vmap(lambda tt: f(tt, jnp.asarray(after)))(jnp.asarray(t[-40:])))
     assert np.sqrt(np.mean((pred - y[-40:]) ** 2)) < 0.02
+    # the classic recursive (non-re-linearised) extended RLS runs and stays finite
+    th_ext = np.asarray(D.WindowedRLS(f, jnp.array([0.15, 2.0, 0.4]), jnp.array([0.1, 1.0, 0.1]), window=40,
+                                      forgetting=0.99, relinearise=False).run(jnp.asarray(t), jnp.asarray(y)))
+    assert np.all(np.isfinite(th_ext))
     # an infinite window (forgetting 1, W = n) cannot follow the change as well
     rls_inf = D.WindowedRLS(f, jnp.array([0.15, 2.0, 0.4]), jnp.array([0.1, 1.0, 0.1]), window=t.size, forgetting=1.0)
     th_inf = np.asarray(rls_inf.run(jnp.asarray(t), jnp.asarray(y)))[-1]

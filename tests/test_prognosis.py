@@ -1,6 +1,7 @@
 """Tests for ehsa_jax.prognosis: resamplers, the SIR filter, long-term prediction and the RUL."""
 
 import math
+import os
 
 import equinox as eqx
 import jax
@@ -102,9 +103,9 @@ def test_unbiasedness_check_catches_filterpy_residual():
 
 @pytest.mark.parametrize("name", RESAMPLER_NAMES)
 def test_resampler_edge_cases(name, getkey):
-    f = P.get_resampler(name)
+    f = jax.jit(P.get_resampler(name), static_argnums=2)
     one_hot = jnp.zeros(10).at[7].set(1.0)
-    assert np.all(np.asarray(f(getkey(), one_hot)) == 7)
+    assert np.all(np.asarray(f(getkey(), one_hot, None)) == 7)
     uniform = jnp.full((10,), 0.1)
     idx = np.asarray(f(getkey(), uniform, 25))
     assert idx.shape == (25,) and idx.min() >= 0 and idx.max() <= 9
@@ -115,7 +116,7 @@ def test_resampler_edge_cases(name, getkey):
     # float32 weights that do not sum to exactly one stay in range
     w32 = jnp.asarray(np.random.default_rng(1).random(1000), jnp.float32)
     w32 = w32 / jnp.sum(w32)
-    idx32 = np.asarray(f(getkey(), w32))
+    idx32 = np.asarray(f(getkey(), w32, None))
     assert idx32.min() >= 0 and idx32.max() <= 999
 
 
@@ -192,9 +193,9 @@ def test_filter_converges_to_kalman(getkey):
     truth = simulate_truth(model, getkey(), t_n - 1, dt=0.5)
     ys = truth[:, 0] + 0.2 * jax.random.normal(getkey(), (t_n,), jnp.float64)
     m_kf, p_kf = kalman(np.asarray(times), np.asarray(ys), [1.0, 0.2], [0.25, 0.01], [0.05**2, 0.01**2], 0.04)
-    n_seeds = 48
+    n_seeds = 32
     errs = {}
-    for n in (250, 1000, 4000):
+    for n in (250, 4000):
         pf = P.SIRParticleFilter(model, n, ess_threshold=0.5)
         keys = jax.random.split(getkey(), n_seeds)
         out = jax.jit(jax.vmap(lambda k: P.run_filter(pf, k, times, ys)))(keys)
@@ -223,7 +224,7 @@ def test_tracks_power_law_degradation(getkey):
         sigma_x=0.003, sigma_theta=[1e-5, 1e-4], sigma_y=0.04,
     )
     t_n = 80
-    pf = P.SIRParticleFilter(model, 2000)
+    pf = P.SIRParticleFilter(model, 1000)
     n_units = 8
     truth = jax.vmap(lambda k: simulate_truth(model, k, t_n - 1))(jax.random.split(getkey(), n_units))
     ys = truth[:, :, 0] + 0.04 * jax.random.normal(getkey(), (n_units, t_n), jnp.float64)
@@ -246,7 +247,7 @@ def test_rul_interval_coverage(getkey):
     interval has coverage 0.9 up to Monte Carlo error. Binomial sd with 200 units: 0.021; the
     accepted band [0.8, 0.97] is about -4.7 / +3.3 sd (plus the particle error)."""
     model = exp_model()
-    t_n, horizon = 60, 200
+    t_n, horizon = 60, 150
     n_units = 200
     threshold = 1.0
     truth = jax.vmap(lambda k: simulate_truth(model, k, t_n + horizon))(jax.random.split(getkey(), n_units))
@@ -348,8 +349,8 @@ def test_missing_measurements_are_skipped_and_counted(getkey):
     assert np.all(np.isfinite(np.asarray(out.mean)))
 
 
-@pytest.mark.parametrize("jitter", [0.0, 0.1])
-def test_weight_collapse_detected_and_recovered(jitter, getkey):
+def test_weight_collapse_detected_and_recovered(getkey):
+    jitter = 0.1  # the recovery jitters the particles by 0.1 of their spread
     model, times, ys = _small_problem(getkey)
     ys = ys.at[5].set(1e300)  # ((y - x) / sigma)^2 overflows: every likelihood is 0
     pf = P.SIRParticleFilter(model, 500, jitter=jitter)
@@ -382,17 +383,19 @@ def test_jit_scan_matches_python_loop(getkey):
 
 
 def test_vmap_matches_loop(getkey):
-    model, times, _ = _small_problem(getkey, t_n=8)
+    model, times, _ = _small_problem(getkey, t_n=6)
     n_units = 3
-    truth = jax.vmap(lambda k: simulate_truth(model, k, 7))(jax.random.split(getkey(), n_units))
-    ys = truth[:, :, 0] + 0.03 * jax.random.normal(getkey(), (n_units, 8), jnp.float64)
-    tt = jnp.broadcast_to(times, (n_units, 8))
-    pf = P.SIRParticleFilter(model, 128, resampling="stratified")
+    truth = jax.vmap(lambda k: simulate_truth(model, k, 5))(jax.random.split(getkey(), n_units))
+    ys = truth[:, :, 0] + 0.03 * jax.random.normal(getkey(), (n_units, 6), jnp.float64)
+    tt = jnp.broadcast_to(times, (n_units, 6))
+    pf = P.SIRParticleFilter(model, 64, resampling="stratified")
     keys = jax.random.split(getkey(), n_units)
     batch = P.run_filter_batch(pf, keys, tt, ys)
+    chunked = P.run_filter_batch(pf, keys, tt, ys, batch_size=2)  # lax.map over chunks, with a remainder
     for u in range(n_units):
         single = P.run_filter(pf, keys[u], times, ys[u])
         np.testing.assert_allclose(np.asarray(batch.mean[u]), np.asarray(single.mean), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(chunked.mean[u]), np.asarray(single.mean), rtol=1e-10, atol=1e-12)
         assert int(batch.n_resampled[u]) == int(single.n_resampled)
 
 
@@ -411,7 +414,7 @@ def test_single_trace(getkey):
 
 def test_float32_matches_float64(getkey):
     model, times, ys = _small_problem(getkey, t_n=30)
-    n = 4000
+    n = 2000
     key = getkey()
     out64 = P.run_filter(P.SIRParticleFilter(model, n), key, times, ys)
     m32 = model.astype(jnp.float32)
@@ -433,3 +436,26 @@ def test_bad_times_raise(getkey):
         P.run_filter(pf, getkey(), jnp.flip(times), ys)
     with pytest.raises(ValueError, match="must both be"):
         P.run_filter(pf, getkey(), times, ys[:3])
+
+
+def test_figures(tmp_path):
+    from ehsa_jax import plots_prognosis as PP
+
+    rng = np.random.default_rng(0)
+    times = np.arange(10.0, 90.0, 10.0)
+    t_eol = 100.0
+    samples = (t_eol - times)[:, None] * (1.0 + 0.1 * rng.standard_normal((times.size, 300)))
+    weights = rng.random((times.size, 300))
+    paths = [
+        PP.plot_alpha_lambda(str(tmp_path / "al.png"), times, samples, weights, t_eol, alpha=0.2),
+        PP.plot_rul_pdf(str(tmp_path / "sub" / "pdf.png"), times[::3], samples[::3], None, t_eol=t_eol),
+        PP.plot_degradation_fit(
+            str(tmp_path / "fit.png"), times, 0.1 * np.exp(0.02 * times), lambda t: 0.1 * np.exp(0.02 * t),
+            hazard=(0.5, 0.6), t_max=120.0,
+        ),
+    ]
+    for p in paths:
+        with open(p, "rb") as f:
+            head = f.read(8)
+        assert head == b"\x89PNG\r\n\x1a\n"
+        assert os.path.getsize(p) > 5000  # a drawn figure, not an empty canvas

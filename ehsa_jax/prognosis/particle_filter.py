@@ -249,6 +249,17 @@ def run_filter_batch(
     ys: Float[Array, "U T"],
     *,
     keep_states: bool = False,
+    batch_size: Optional[int] = None,
 ) -> FilterOutput:
-    """:func:`run_filter` vmapped over units: ``keys`` ``(U,)``, ``times``/``ys`` ``(U, T)``; every output gains a leading ``U`` axis."""
-    return jax.vmap(lambda k, t, y: run_filter(pf, k, t, y, keep_states=keep_states))(keys, times, ys)
+    """:func:`run_filter` vmapped over units: ``keys`` ``(U,)``, ``times``/``ys`` ``(U, T)``; every output gains a leading ``U`` axis.
+
+    ``batch_size`` (static): vmap over chunks of that many units, one chunk after the other
+    (``lax.map``), which keeps a large fleet's working set in cache (on CPU, chunks of roughly
+    1e4 particles in all measured fastest); ``None`` vmaps all units at once.
+    """
+    one = lambda k, t, y: run_filter(pf, k, t, y, keep_states=keep_states)
+    if batch_size is None:
+        return jax.vmap(one)(keys, times, ys)
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    return jax.lax.map(lambda a: one(*a), (keys, times, ys), batch_size=batch_size)

@@ -1,0 +1,159 @@
+"""Figures of the prognostics results (matplotlib, Agg backend, saved to file).
+
+- :func:`plot_alpha_lambda`: the α-λ plot — mean predicted RUL and its 5–95 % band against the
+  true RUL and the shrinking accuracy cone (1 ± α) r_*(t) (Saxena et al. 2010; paper Figs. 12, 18, 20).
+- :func:`plot_rul_pdf`: the RUL distribution (weighted histogram) at several prediction times.
+- :func:`plot_degradation_fit`: the feature against time with the fitted degradation model and,
+  optionally, the hazard zone.
+
+Each function takes NumPy-convertible arrays, writes the figure to ``path`` and returns the path.
+Only this module imports matplotlib, and it selects the non-interactive Agg backend.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Callable, Optional, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["plot_alpha_lambda", "plot_rul_pdf", "plot_degradation_fit"]
+
+
+def _weighted_quantiles(samples: np.ndarray, weights: np.ndarray, qs: Sequence[float]) -> np.ndarray:
+    # inverse of the weighted empirical CDF, as in ehsa_jax.metrics.weighted_quantile
+    order = np.argsort(samples)
+    s = samples[order]
+    c = np.cumsum(weights[order])
+    c = c / c[-1]
+    return s[np.clip(np.searchsorted(c, np.asarray(qs) - 1e-12, side="left"), 0, s.size - 1)]
+
+
+def _save(fig, path: str) -> str:
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_alpha_lambda(
+    path: str,
+    times,
+    samples,
+    weights,
+    t_eol: float,
+    *,
+    alpha: float = 0.2,
+    t_p: Optional[float] = None,
+    title: str = "α-λ performance",
+    time_unit: str = "FH",
+) -> str:
+    r"""α-λ plot: ⟨r(t)⟩ and its 5–95 % band against r_*(t) = t_EoL − t and the cone $(1 \pm \alpha)\, r_*(t)$.
+
+    **Arguments:** `path` output file; `times` ``(P,)`` prediction times; `samples`/`weights`
+    ``(P, N)`` predicted RUL distribution (weights ``None`` = uniform); `t_eol` true end of life;
+    `alpha` cone half-width; `t_p` first prediction time (default ``times[0]``), marked with a line;
+    `time_unit` axis label.
+
+    **Returns:** ``path``.
+    """
+    times = np.asarray(times, float)
+    samples = np.asarray(samples, float)
+    weights = np.ones_like(samples) if weights is None else np.asarray(weights, float)
+    w = weights / weights.sum(axis=1, keepdims=True)
+    mean = np.sum(w * samples, axis=1)
+    band = np.stack([_weighted_quantiles(s, ww, (0.05, 0.95)) for s, ww in zip(samples, w)])
+    t_p = times[0] if t_p is None else t_p
+    tt = np.linspace(min(t_p, times[0]), t_eol, 200)
+    r = t_eol - tt
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.fill_between(tt, (1 - alpha) * r, (1 + alpha) * r, color="0.85", label=f"±{alpha:.0%} cone")
+    ax.plot(tt, r, "k--", lw=1, label="true RUL $r_*(t)$")
+    ax.fill_between(times, band[:, 0], band[:, 1], color="C0", alpha=0.3, label="5–95 % band")
+    ax.plot(times, mean, "C0o-", ms=3, label="mean predicted RUL")
+    ax.axvline(t_p, color="0.5", lw=0.8)
+    ax.set_xlabel(f"time [{time_unit}]")
+    ax.set_ylabel(f"RUL [{time_unit}]")
+    ax.set_title(title)
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper right", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_rul_pdf(
+    path: str,
+    times,
+    samples,
+    weights,
+    *,
+    t_eol: Optional[float] = None,
+    bins: int = 40,
+    title: str = "RUL distribution",
+    time_unit: str = "FH",
+) -> str:
+    """The predicted RUL pdf (weighted, normalised histograms) at several prediction times, as end-of-life times t + r.
+
+    **Arguments:** `path`; `times` ``(P,)`` prediction times; `samples`/`weights` ``(P, N)``;
+    `t_eol` the true end of life (vertical line) if known; `bins`; `title`; `time_unit`.
+
+    **Returns:** ``path``.
+    """
+    times = np.asarray(times, float)
+    samples = np.asarray(samples, float)
+    weights = np.ones_like(samples) if weights is None else np.asarray(weights, float)
+    eol = times[:, None] + samples
+    lo, hi = np.nanmin(eol), np.nanmax(eol)
+    edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    cmap = plt.get_cmap("viridis")
+    for i, (t, e, w) in enumerate(zip(times, eol, weights)):
+        dens, _ = np.histogram(e, bins=edges, weights=w / w.sum(), density=True)
+        ax.stairs(dens, edges, color=cmap(i / max(1, len(times) - 1)), label=f"t = {t:g} {time_unit}")
+    if t_eol is not None:
+        ax.axvline(t_eol, color="k", ls="--", lw=1, label="true end of life")
+    ax.set_xlabel(f"predicted end of life t + RUL [{time_unit}]")
+    ax.set_ylabel(f"density [1/{time_unit}]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_degradation_fit(
+    path: str,
+    t,
+    y,
+    model: Callable,
+    *,
+    hazard: Optional[tuple[float, float]] = None,
+    t_max: Optional[float] = None,
+    label: str = "fitted model",
+    title: str = "feature and degradation model",
+    time_unit: str = "FH",
+    feature_label: str = "feature",
+) -> str:
+    """The feature against time with a fitted degradation model (and the hazard zone [H_lb, H_up]).
+
+    **Arguments:** `path`; `t`, `y` ``(T,)`` data; `model` a callable of times (e.g. a
+    :class:`ehsa_jax.degradation.FittedExpression`); `hazard` ``(H_lb, H_up)``; `t_max` end of
+    the model curve (default ``max(t)``); `label` legend of the curve (e.g. ``str(model)``).
+
+    **Returns:** ``path``.
+    """
+    t = np.asarray(t, float)
+    y = np.asarray(y, float)
+    tt = np.linspace(np.nanmin(t), np.nanmax(t) if t_max is None else t_max, 400)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.plot(t, y, ".", ms=3, color="0.4", label="feature")
+    ax.plot(tt, np.asarray(model(tt), float), "C3-", lw=1.5, label=label)
+    if hazard is not None:
+        ax.axhspan(hazard[0], hazard[1], color="C1", alpha=0.25, label="hazard zone")
+    ax.set_xlabel(f"time [{time_unit}]")
+    ax.set_ylabel(feature_label)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
