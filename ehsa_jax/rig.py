@@ -1,0 +1,513 @@
+"""Virtual test rig: a hidden "unit under test", its rig tests, the rig file and its loader.
+
+A unit under test is the nominal pair whose actuator 1 (and the rig's oil) have the parameters
+of `TOLERANCES` drawn uniformly from their tolerance bands (`draw_unit`). Those values are the
+ground truth: `generate` writes them to a separate JSON file, never into the rig file that the
+calibrator reads.
+
+**Rig tests** (`RIG_TESTS`, PHYSICS.md §4; all of one length so that a unit is one batch):
+
+| name | loop | what | mainly informs |
+|---|---|---|---|
+| ``sine_small`` | closed | 2 Hz sine, 2 mm | loop gain (C_d, k_w, M0), lag |
+| ``sine_large`` | closed | 2 Hz sine, 30 mm (rate-limited) | flow gain at large spool opening, seal friction |
+| ``step_small`` | closed | 1 mm step | time constant, null bias (integrator current) |
+| ``step_large`` | closed | 20 mm step | rate limit, surface mode (bulk modulus) |
+| ``chirp`` | closed | 1 mm, 1 → 15 Hz linear sweep | frequency response, surface mode |
+| ``standby_sine`` | closed | actuator 2 active, actuator 1 in standby, 10 mm 2 Hz | standby damping c_d of actuator 1 |
+| ``flow_gain`` | open | current sine ±4 mA at 1.5 Hz, rod free | spool LVT vs current (flow-gain proxy), Q/i |
+| ``pressure_gain`` | open | current ramp ±5 % rated, surface blocked | blocked Δp vs current (pressure gain), null bias, clearance, leakage |
+
+The rig records what a rig can measure: the sampled, noisy, quantized signals of both actuators
+``lvdt`` [m], ``spool_lvt`` [m], ``dp`` [Pa] and ``coil_current`` of the active lane [A], each
+``(n_tests, T, 2)``, plus optional outliers (spikes). The generator runs with ``solver="rk4"``
+by default, and with the converters and the noise inside the loop, effects that the
+calibration model (Heun, ideal converters) lacks, so that the fit is not a self-fit.
+
+**Rig file** (``.npz``, `save_rig` / `load_rig`): arrays ``lvdt``, ``spool_lvt``, ``dp``,
+``coil_current`` ``(n_tests, T, 2)`` float; ``x_cmd`` ``(n_tests, T)`` [m]; ``current``
+``(n_tests, T, 2)`` [A] (open-loop tests; zeros otherwise); ``open_loop`` ``(n_tests,)`` bool;
+``active`` ``(n_tests,)`` int (0 or 1); ``k_load`` ``(n_tests,)`` [N/m]; ``meta`` a JSON string
+(``format``, ``tests``, ``rate_hz``, ``sigma`` per channel, ``config``, ``unit``, generation
+settings). The truth is ``<stem>.truth.json``: ``{"params": {name: value}, ...}``.
+`load_rig` checks every key, dtype, shape and value and raises `RigFileError` naming the
+offending entry.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+
+from . import params as P
+from . import responses as R
+from . import simulate as sim
+from .inputs import PairInputs
+
+FORMAT = "ehsa_jax.rig/1"
+CHANNELS: tuple[str, ...] = ("lvdt", "spool_lvt", "dp", "coil_current")
+RATED = 8.0e-3  # A, rated servo current (PHYSICS.md §0)
+K_BLOCKED = 1.0e10  # N/m, load stiffness that blocks the surface (stall / blocked-port tests)
+
+
+class RigFileError(ValueError):
+    """A rig file is missing, unreadable, or has a missing, malformed or inconsistent entry."""
+
+
+# ------------------------------------------------------------------------------------------
+# Parameter names: "<subsystem>.<field>" addresses actuator 1, "actuator2.<subsystem>.<field>"
+# actuator 2, "<shared>.<field>" (fluid, surface, sensors, controller) the shared parts.
+
+
+@dataclass(frozen=True)
+class ParamRef:
+    """A resolved scalar parameter: where it lives and its metadata."""
+
+    name: str
+    group: str  # "actuators" or a shared table
+    sub: str | None  # actuator subsystem, None for shared
+    field: str
+    actuator: int | None  # 0 or 1 for actuator parameters
+    unit: str
+    range: tuple[float, float]
+
+    def get(self, params: P.PairParams):
+        if self.group == "actuators":
+            return getattr(getattr(params.actuators, self.sub), self.field)[self.actuator]
+        return getattr(getattr(params, self.group), self.field)
+
+
+def resolve(name: str) -> ParamRef:
+    """Resolve a parameter name; unknown names raise `ValueError` listing what is allowed."""
+    if not isinstance(name, str):
+        raise ValueError(f"parameter name must be a string, got {name!r}")
+    parts = name.strip().split(".")
+    actuator = 0
+    if len(parts) == 3 and parts[0] in ("actuator1", "actuator2"):
+        actuator = int(parts[0][-1]) - 1
+        parts = parts[1:]
+    if len(parts) != 2:
+        raise ValueError(
+            f"unknown parameter {name!r}: expected '<subsystem>.<field>' (actuator 1), "
+            f"'actuator2.<subsystem>.<field>' or '<shared>.<field>' with shared in {sorted(P.SHARED)}"
+        )
+    sub, fld = parts
+    if sub in P.SUBSYSTEMS:
+        cls, group = P.SUBSYSTEMS[sub], "actuators"
+    elif sub in P.SHARED and len(name.split(".")) == 2:
+        cls, group = P.SHARED[sub], sub
+        actuator = None
+    else:
+        raise ValueError(f"unknown parameter {name!r}: no subsystem {sub!r}; allowed: "
+                         f"{sorted(P.SUBSYSTEMS)} (actuator) or {sorted(P.SHARED)} (shared)")
+    specs = P.field_specs(cls)
+    if fld not in specs or "range" not in specs[fld]:
+        raise ValueError(f"unknown parameter {name!r}: {sub} has no field {fld!r}; allowed: "
+                         f"{sorted(k for k, v in specs.items() if 'range' in v)}")
+    spec = specs[fld]
+    if spec.get("shape", ()) != ():
+        raise ValueError(f"parameter {name!r} is a vector {spec['shape']}; only scalar parameters can be calibrated")
+    if fld == "rate_hz":
+        raise ValueError(f"parameter {name!r} is static (the controller rate), it cannot be calibrated")
+    return ParamRef(name=name, group=group, sub=sub if group == "actuators" else None, field=fld,
+                    actuator=actuator if group == "actuators" else None, unit=spec["unit"],
+                    range=tuple(float(v) for v in spec["range"]))
+
+
+def get_values(params: P.PairParams, refs: Sequence[ParamRef]):
+    """The values of ``refs`` as one array ``(n,)``."""
+    return jnp.stack([r.get(params) for r in refs])
+
+
+def set_values(params: P.PairParams, refs: Sequence[ParamRef], values) -> P.PairParams:
+    """``params`` with the parameters ``refs`` set to ``values`` ``(n,)`` (traceable, `eqx.tree_at`)."""
+    values = jnp.asarray(values, params.dtype)
+    for k, r in enumerate(refs):
+        if r.group == "actuators":
+            leaf = getattr(getattr(params.actuators, r.sub), r.field)
+            new = leaf.at[r.actuator].set(values[k])
+
+            def where(p, r=r):
+                return getattr(getattr(p.actuators, r.sub), r.field)
+        else:
+            new = values[k]
+
+            def where(p, r=r):
+                return getattr(getattr(p, r.group), r.field)
+        params = eqx.tree_at(where, params, new)
+    return params
+
+
+# ------------------------------------------------------------------------------------------
+# Tolerance bands of a production unit (what varies between units).
+#
+# (lo, hi, scale): the band the unit's value is drawn from, uniformly (in log space for
+# "log"). Sources: S1 ranges where the files give them (C_d 0.64-0.74, F_cv 1-4 N), PHYSICS.md
+# §2 for the bulk modulus (1.3-1.7 GPa, with 1.7 GPa nominal), engineering estimates [EST]
+# for machining/assembly spreads; the jet-pipe band is the new-valve null-bias spec
+# (< ±2 % rated current ⇔ |x_j0| ≲ 1 µm with K_net = 1.5 N m/rad, K_t = 0.77 N m/A, r_j = 12 mm).
+
+TOLERANCES: dict[str, tuple[float, float, str]] = {
+    "metering.clearance": (3.5e-6, 7.0e-6, "log"),  # m, radial clearance, nominal 5 µm [EST]
+    "metering.cd": (0.64, 0.74, "linear"),  # -, S1
+    "first_stage.k_w": (223.0, 273.0, "linear"),  # N/m, ±10 % [EST]
+    "torque_motor.mmf_magnet": (5390.0, 5950.0, "linear"),  # A, ±5 % magnet spread [EST]
+    "first_stage.x_j0": (-1.0e-6, 1.0e-6, "linear"),  # m, null bias < ±2 % i_r [S15]
+    "seals.f_hydro": (140.0, 210.0, "linear"),  # N, ±20 % [EST]
+    "spool.f_coulomb": (1.0, 4.0, "linear"),  # N, S1
+    "fluid.bulk_liquid": (1.4e9, 1.9e9, "log"),  # Pa, S9/EST
+    "hydraulics.leak_internal": (0.5e-13, 2.0e-13, "log"),  # m^3/(s Pa) [EST]
+    "mode_valve.c_damp": (4.25e4, 5.75e4, "linear"),  # N s/m, ±15 % [EST]
+}
+DEFAULT_PARAMS: tuple[str, ...] = tuple(TOLERANCES)
+
+
+def tolerance(name: str) -> tuple[float, float, str]:
+    """The tolerance band ``(lo, hi, scale)`` of a parameter.
+
+    Parameters without an entry in `TOLERANCES` get ±10 % of the nominal value (log scale for
+    positive values), clipped to the field's metadata range; a zero nominal gets the lowest
+    10 % of the metadata range.
+    """
+    ref = resolve(name)
+    key = name if name in TOLERANCES else ".".join(name.split(".")[-2:])
+    if key in TOLERANCES and (ref.actuator in (0, None)):
+        return TOLERANCES[key]
+    nom = float(ref.get(P.nominal(jnp.float64 if jax.config.jax_enable_x64 else None)))
+    lo, hi = ref.range
+    if nom > 0:
+        return max(lo, 0.9 * nom), min(hi, 1.1 * nom), "log"
+    if nom < 0:
+        return max(lo, 1.1 * nom), min(hi, 0.9 * nom), "linear"
+    return lo, lo + 0.1 * (hi - lo), "linear"
+
+
+def draw_unit(key, names: Sequence[str] = DEFAULT_PARAMS) -> dict[str, float]:
+    """Draw a unit under test: each parameter uniformly in its tolerance band (log-uniform for "log")."""
+    u = np.asarray(jr.uniform(key, (len(names),), dtype=jnp.float64 if jax.config.jax_enable_x64 else None))
+    out = {}
+    for k, n in enumerate(names):
+        lo, hi, scale = tolerance(n)
+        out[n] = float(math.exp(math.log(lo) + u[k] * (math.log(hi) - math.log(lo)))) if scale == "log" \
+            else float(lo + u[k] * (hi - lo))
+    return out
+
+
+def apply_values(params: P.PairParams, values: dict[str, float]) -> P.PairParams:
+    """``params`` with the named parameters set (validated against the metadata ranges)."""
+    refs = [resolve(n) for n in values]
+    for r in refs:
+        v = values[r.name]
+        if not (math.isfinite(v) and r.range[0] <= v <= r.range[1]):
+            raise ValueError(f"parameter {r.name} = {v!r} is out of range [{r.range[0]:g}, {r.range[1]:g}] {r.unit}")
+    return set_values(params, refs, jnp.asarray([values[r.name] for r in refs], params.dtype))
+
+
+# ------------------------------------------------------------------------------------------
+# Rig tests
+
+
+@dataclass(frozen=True)
+class RigTest:
+    """One rig test: a closed-loop command or an open-loop current on actuator 1."""
+
+    name: str
+    open_loop: bool
+    active: int  # index of the active actuator
+    kind: str  # "sine", "step", "chirp", "current_sine", "current_ramp"
+    amplitude: float  # m (closed loop) or A (open loop)
+    freq: float = 2.0  # Hz (sine), start frequency (chirp)
+    freq_end: float = 15.0  # Hz, chirp end frequency
+    k_load: float = 0.0  # N/m
+
+
+RIG_TESTS: tuple[RigTest, ...] = (
+    RigTest("sine_small", False, 0, "sine", 2.0e-3),
+    RigTest("sine_large", False, 0, "sine", 30.0e-3),
+    RigTest("step_small", False, 0, "step", 1.0e-3),
+    RigTest("step_large", False, 0, "step", 20.0e-3),
+    RigTest("chirp", False, 0, "chirp", 1.0e-3, 1.0, 15.0),
+    RigTest("standby_sine", False, 1, "sine", 10.0e-3),
+    RigTest("flow_gain", True, 0, "current_sine", 0.5 * RATED, 1.5),
+    RigTest("pressure_gain", True, 0, "current_ramp", 0.05 * RATED, k_load=K_BLOCKED),
+)
+TEST_NAMES: tuple[str, ...] = tuple(t.name for t in RIG_TESTS)
+T_START = 0.05  # s, the commands start after this (the pair settles at rest first)
+
+
+def test_signals(test: RigTest, n_ticks: int, rate_hz: float):
+    """``(x_cmd (T,), current (T, 2))`` of a rig test, as numpy float64 arrays [m], [A]."""
+    t = np.arange(n_ticks) / rate_hz
+    on = t >= T_START
+    tau = np.maximum(t - T_START, 0.0)
+    x = np.zeros(n_ticks)
+    cur = np.zeros((n_ticks, 2))
+    if test.kind == "sine":
+        x = np.where(on, test.amplitude * np.sin(2 * np.pi * test.freq * tau), 0.0)
+    elif test.kind == "step":
+        x = np.where(on, test.amplitude, 0.0)
+    elif test.kind == "chirp":
+        dur = max(t[-1] - T_START, 1e-9)
+        phase = 2 * np.pi * (test.freq * tau + 0.5 * (test.freq_end - test.freq) / dur * tau**2)
+        x = np.where(on, test.amplitude * np.sin(phase), 0.0)
+    elif test.kind == "current_sine":
+        cur[:, test.active] = np.where(on, test.amplitude * np.sin(2 * np.pi * test.freq * tau), 0.0)
+    elif test.kind == "current_ramp":
+        dur = max(t[-1] - T_START, 1e-9)
+        cur[:, test.active] = np.where(on, test.amplitude * (2.0 * tau / dur - 1.0), -test.amplitude)
+    else:
+        raise ValueError(f"unknown rig test kind {test.kind!r}")
+    return x, cur
+
+
+@dataclass(frozen=True)
+class RigData:
+    """A rig dataset in memory (the content of a rig file).
+
+    - ``signals``: dict channel -> ``(n_tests, T, 2)`` measured signals (both actuators).
+    - ``x_cmd`` ``(n_tests, T)`` [m], ``current`` ``(n_tests, T, 2)`` [A], ``open_loop`` ``(n_tests,)``,
+      ``active`` ``(n_tests,)``, ``k_load`` ``(n_tests,)`` [N/m]: the test definitions.
+    - ``meta``: dict (``tests``, ``rate_hz``, ``sigma`` per channel, ``config``, ``unit``, ...).
+    """
+
+    signals: dict[str, np.ndarray]
+    x_cmd: np.ndarray
+    current: np.ndarray
+    open_loop: np.ndarray
+    active: np.ndarray
+    k_load: np.ndarray
+    meta: dict[str, Any]
+
+    @property
+    def n_tests(self) -> int:
+        return self.x_cmd.shape[0]
+
+    @property
+    def n_ticks(self) -> int:
+        return self.x_cmd.shape[1]
+
+    @property
+    def tests(self) -> list[str]:
+        return list(self.meta["tests"])
+
+    def subset(self, tests: Sequence[str]) -> "RigData":
+        """The rig data restricted to the named tests (in that order)."""
+        idx = []
+        for n in tests:
+            if n not in self.tests:
+                raise ValueError(f"unknown rig test {n!r}; this file has {self.tests}")
+            idx.append(self.tests.index(n))
+        idx = np.asarray(idx)
+        return RigData({k: v[idx] for k, v in self.signals.items()}, self.x_cmd[idx], self.current[idx],
+                       self.open_loop[idx], self.active[idx], self.k_load[idx],
+                       {**self.meta, "tests": [self.tests[i] for i in idx]})
+
+    def truncate(self, n_ticks: int) -> "RigData":
+        """The first ``n_ticks`` ticks of every test."""
+        return RigData({k: v[:, :n_ticks] for k, v in self.signals.items()}, self.x_cmd[:, :n_ticks],
+                       self.current[:, :n_ticks], self.open_loop, self.active, self.k_load, dict(self.meta))
+
+
+def sensor_sigma(params: P.PairParams) -> dict[str, float]:
+    r"""Standard deviation of each channel's measurement error: noise ⊕ quantization, \sqrt{σ² + q²/12}."""
+    se = params.sensors
+
+    def q(rng, bits):
+        return 2.0 * float(rng) / 2.0 ** float(bits)
+
+    return {
+        "lvdt": math.hypot(float(se.lvdt_noise), q(se.lvdt_range, se.lvdt_bits) / math.sqrt(12)),
+        "spool_lvt": math.hypot(float(se.lvt_noise), q(se.lvt_range, se.lvt_bits) / math.sqrt(12)),
+        "dp": math.hypot(float(se.dp_noise), q(se.dp_range, se.dp_bits) / math.sqrt(12)),
+        "coil_current": math.hypot(float(se.current_noise), q(se.current_range, se.current_bits) / math.sqrt(12)),
+    }
+
+
+def test_inputs(params: P.PairParams, x_cmd, active, k_load) -> PairInputs:
+    """Batched `PairInputs` ``(n_tests, T)`` of a set of rig tests."""
+    inputs = [R.command_inputs(params, jnp.asarray(x_cmd[k], params.dtype), k_load=float(k_load[k]),
+                               active=int(active[k])) for k in range(len(active))]
+    return jax.tree.map(lambda *a: jnp.stack(a), *inputs)
+
+
+def simulate_rig(params: P.PairParams, key, *, duration_s: float = 0.6, tests: Sequence[RigTest] = RIG_TESTS,
+                 solver: str = "rk4", dt: float = sim.DT, outlier_rate: float = 5e-4,
+                 outlier_sigma: float = 20.0, config: str = "configs/nominal.toml", unit: str = "") -> RigData:
+    """Run the rig tests on a pair with the full simulator (noise, ADC/DAC, ``solver``) and record.
+
+    Closed-loop and open-loop tests run as two `simulate_batch` calls. Outliers: each sample is
+    replaced, with probability ``outlier_rate``, by itself plus ``outlier_sigma`` channel sigmas
+    of random sign (spikes, the robust loss is there for them).
+    """
+    rate = float(params.controller.rate_hz)
+    n = round(duration_s * rate)
+    defs = [test_signals(t, n, rate) for t in tests]
+    x_cmd = np.stack([d[0] for d in defs])
+    current = np.stack([d[1] for d in defs])
+    open_loop = np.array([t.open_loop for t in tests])
+    active = np.array([t.active for t in tests], dtype=np.int64)
+    k_load = np.array([t.k_load for t in tests])
+    k_sim, k_out = jr.split(key)
+    keys = jr.split(k_sim, len(tests))
+    inputs = test_inputs(params, x_cmd, active, k_load)
+    out = {c: np.zeros((len(tests), n, 2)) for c in CHANNELS}
+    for mask in (~open_loop, open_loop):
+        idx = np.nonzero(mask)[0]
+        if len(idx) == 0:
+            continue
+        sub = jax.tree.map(lambda a: a[idx], inputs)
+        cur = jnp.asarray(current[idx], params.dtype) if mask is open_loop else None
+        res = sim.simulate_batch(params, sub, keys[idx], current=cur, solver=solver, dt=dt)
+        for c in CHANNELS:
+            s = np.asarray(res.signals[c])
+            if c == "coil_current":
+                s = s[..., 0]  # lane 1 (the active lane of both actuators)
+            out[c][idx] = s
+    sigma = sensor_sigma(params)
+    if outlier_rate > 0:
+        ko = jr.split(k_out, len(CHANNELS))
+        for k, c in enumerate(CHANNELS):
+            hit, sign = jr.split(ko[k])
+            m = np.asarray(jr.uniform(hit, out[c].shape)) < outlier_rate
+            s = np.where(np.asarray(jr.bernoulli(sign, 0.5, out[c].shape)), 1.0, -1.0)
+            out[c] = np.where(m, out[c] + outlier_sigma * sigma[c] * s, out[c])
+    meta = dict(format=FORMAT, tests=[t.name for t in tests], rate_hz=rate, duration_s=duration_s,
+                sigma=sigma, config=str(config), unit=unit, solver=solver, dt=dt, outlier_rate=outlier_rate,
+                channels=list(CHANNELS))
+    return RigData(out, x_cmd, current, open_loop, active, k_load, meta)
+
+
+def generate(key, out_path: str | Path, *, names: Sequence[str] = DEFAULT_PARAMS, base: P.PairParams | None = None,
+             extra: dict[str, float] | None = None, **kw) -> tuple[RigData, dict[str, float]]:
+    """Draw a unit under test, run the rig and write ``out_path`` (``.npz``) and its truth JSON.
+
+    **Arguments:**
+    - ``key``: PRNG key (unit draw, sensor noise, outliers).
+    - ``names``: the parameters drawn from their tolerance bands (the calibrator does not see them).
+    - ``base``: the pair the unit departs from (default the nominal pair, float64).
+    - ``extra``: values set on the unit besides the drawn ones (effects the calibrator does not
+      fit, e.g. ``{"spool.b_v": 0.3}``); stored in the truth file.
+    - ``kw``: passed to `simulate_rig` (``duration_s``, ``solver``, ``outlier_rate`` ...).
+
+    **Returns:** ``(rig_data, truth)``; files ``out_path`` and ``<stem>.truth.json``.
+    """
+    k_unit, k_rig = jr.split(key)
+    base = base if base is not None else P.nominal(jnp.float64)
+    truth = draw_unit(k_unit, names)
+    unit = apply_values(base, {**truth, **(extra or {})})
+    out_path = Path(out_path)
+    data = simulate_rig(unit, k_rig, unit=out_path.stem, **kw)
+    save_rig(out_path, data)
+    truth_path(out_path).write_text(json.dumps(
+        dict(params=truth, extra=extra or {}, solver=data.meta["solver"], rig_file=out_path.name), indent=2))
+    return data, truth
+
+
+def truth_path(rig_path: str | Path) -> Path:
+    """The ground-truth JSON beside a rig file: ``<stem>.truth.json``."""
+    p = Path(rig_path)
+    return p.with_name(p.stem + ".truth.json")
+
+
+def save_rig(path: str | Path, data: RigData) -> None:
+    """Write a rig file (``.npz``, schema in the module docstring)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:
+        np.savez(f, **{c: np.asarray(data.signals[c], np.float64) for c in CHANNELS},
+                 x_cmd=np.asarray(data.x_cmd, np.float64), current=np.asarray(data.current, np.float64),
+                 open_loop=np.asarray(data.open_loop, bool), active=np.asarray(data.active, np.int64),
+                 k_load=np.asarray(data.k_load, np.float64), meta=np.asarray(json.dumps(data.meta)))
+
+
+def load_rig(path: str | Path) -> RigData:
+    """Read and validate a rig file.
+
+    **Raises:** `RigFileError` naming the file and what is wrong (missing file, not an npz,
+    missing key, wrong format tag, wrong shape or dtype, non-finite value, inconsistent meta).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise RigFileError(f"rig file not found: {path}")
+    try:
+        z = np.load(path, allow_pickle=False)
+        arrays = {k: z[k] for k in z.files}
+    except Exception as err:  # noqa: BLE001 - any read failure is a bad file
+        raise RigFileError(f"{path}: not a readable .npz rig file ({type(err).__name__}: {err})") from None
+
+    def fail(msg):
+        raise RigFileError(f"{path}: {msg}")
+
+    required = (*CHANNELS, "x_cmd", "current", "open_loop", "active", "k_load", "meta")
+    missing = [k for k in required if k not in arrays]
+    if missing:
+        fail(f"missing array(s) {missing}; a rig file holds {list(required)}")
+    try:
+        meta = json.loads(str(arrays["meta"]))
+    except (json.JSONDecodeError, TypeError) as err:
+        fail(f"'meta' is not a JSON string ({err})")
+    if not isinstance(meta, dict):
+        fail("'meta' must be a JSON object")
+    if meta.get("format") != FORMAT:
+        fail(f"meta.format = {meta.get('format')!r}, expected {FORMAT!r}")
+    for k in ("tests", "rate_hz", "sigma"):
+        if k not in meta:
+            fail(f"meta has no {k!r}")
+    x_cmd = arrays["x_cmd"]
+    if x_cmd.ndim != 2 or not np.issubdtype(x_cmd.dtype, np.floating):
+        fail(f"'x_cmd' must be a float array (n_tests, T), got {x_cmd.dtype} {x_cmd.shape}")
+    n_tests, n_ticks = x_cmd.shape
+    if n_tests < 1 or n_ticks < 10:
+        fail(f"'x_cmd' has shape {x_cmd.shape}: need at least 1 test of 10 ticks")
+    shapes = {**{c: (n_tests, n_ticks, 2) for c in CHANNELS}, "current": (n_tests, n_ticks, 2),
+              "open_loop": (n_tests,), "active": (n_tests,), "k_load": (n_tests,)}
+    for k, shp in shapes.items():
+        if arrays[k].shape != shp:
+            fail(f"{k!r} has shape {arrays[k].shape}, expected {shp} (from x_cmd {x_cmd.shape})")
+    for k in (*CHANNELS, "x_cmd", "current", "k_load"):
+        if not np.issubdtype(arrays[k].dtype, np.floating):
+            fail(f"{k!r} must be floating point, got {arrays[k].dtype}")
+        bad = ~np.isfinite(arrays[k])
+        if bad.any():
+            fail(f"{k!r} has {int(bad.sum())} non-finite value(s), first at index {tuple(int(i) for i in np.argwhere(bad)[0])}")
+    if arrays["open_loop"].dtype != bool:
+        fail(f"'open_loop' must be bool, got {arrays['open_loop'].dtype}")
+    if not np.issubdtype(arrays["active"].dtype, np.integer) or not np.isin(arrays["active"], (0, 1)).all():
+        fail(f"'active' must hold actuator indices 0 or 1, got {arrays['active'].tolist()}")
+    if (arrays["k_load"] < 0).any():
+        fail("'k_load' must be >= 0")
+    tests = meta["tests"]
+    if not isinstance(tests, list) or len(tests) != n_tests or not all(isinstance(t, str) for t in tests):
+        fail(f"meta.tests must list {n_tests} test names, got {tests!r}")
+    if len(set(tests)) != len(tests):
+        fail(f"meta.tests has duplicate names {tests}")
+    sigma = meta["sigma"]
+    if not isinstance(sigma, dict) or set(sigma) != set(CHANNELS):
+        fail(f"meta.sigma must give a standard deviation for each of {list(CHANNELS)}, got {sigma!r}")
+    for c, s in sigma.items():
+        if not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
+            fail(f"meta.sigma.{c} = {s!r} must be a positive number")
+    rate = meta["rate_hz"]
+    if not (isinstance(rate, (int, float)) and rate > 0):
+        fail(f"meta.rate_hz = {rate!r} must be a positive number")
+    signals = {c: arrays[c].astype(np.float64) for c in CHANNELS}
+    return RigData(signals, x_cmd.astype(np.float64), arrays["current"].astype(np.float64), arrays["open_loop"],
+                   arrays["active"].astype(np.int64), arrays["k_load"].astype(np.float64), meta)
+
+
+def load_truth(rig_path: str | Path) -> dict[str, float] | None:
+    """The ground-truth parameter values beside a rig file, or None if there is no truth file."""
+    p = truth_path(rig_path)
+    if not p.is_file():
+        return None
+    doc = json.loads(p.read_text())
+    return {k: float(v) for k, v in doc.get("params", {}).items()}
