@@ -244,10 +244,16 @@ _JITTED: dict = {}
 
 
 def chunk_function(cfg: CampaignConfig, grow: GrowFn = grow_faults, mesh=None):
-    """The jitted `run_chunk` for ``cfg`` (memoised: one compilation per configuration and mesh)."""
-    k = (cfg, grow, mesh)
+    """The jitted `run_chunk` for ``cfg`` (memoised: one compilation per chunk shape, scenario, mesh).
+
+    Fields that `run_chunk` does not read (seed, flight count, checkpoints, spreads, test split) are
+    left out of the memo key, so campaigns that differ only in them share the compiled step.
+    """
+    key_cfg = dataclasses.replace(cfg, seed=0, flights=cfg.chunk, checkpoint_every=0, test_aircraft=(), source="",
+                                  spreads=(), pair="", shard=False)
+    k = (key_cfg, grow, mesh)
     if k not in _JITTED:
-        _JITTED[k] = jax.jit(lambda fleet, state: run_chunk(fleet, state, cfg=cfg, grow=grow, mesh=mesh))
+        _JITTED[k] = jax.jit(lambda fleet, state: run_chunk(fleet, state, cfg=key_cfg, grow=grow, mesh=mesh))
     return _JITTED[k]
 
 
@@ -298,9 +304,9 @@ def initial(cfg: CampaignConfig, nominal: PairParams, faults=None) -> tuple[Pair
     return fleet, init_state(k_flights, cfg.aircraft, cfg.jnp_dtype, faults)
 
 
-def _results_like(cfg: CampaignConfig, fleet, state, fn):
-    """Zero host arrays for the whole campaign, shaped from one chunk's abstract output (A, C→F, ...)."""
-    _, per = jax.eval_shape(fn, fleet, state)
+def _results_like(cfg: CampaignConfig, compiled):
+    """Zero host arrays for the whole campaign, shaped from one chunk's output (A, C→F, ...)."""
+    _, per = compiled.out_info
 
     def z(sd):
         if sd.ndim == 1:  # the flight index (C,)
@@ -312,7 +318,7 @@ def _results_like(cfg: CampaignConfig, fleet, state, fn):
 
 def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.PathLike | None = None, *,
                  resume: bool = False, progress: bool = True, grow: GrowFn = grow_faults, shard: bool | None = None,
-                 stop_after: int | None = None, write: bool = True) -> CampaignResult:
+                 stop_after: int | None = None, write: bool = True, faults0: FaultState | None = None) -> CampaignResult:
     """Run (or resume) a campaign; optionally write the dataset and checkpoints under ``out_dir``.
 
     **Arguments:**
@@ -326,6 +332,7 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
     - ``stop_after``: stop after this many flights (a multiple of ``chunk``), as a killed run would
       (for tests of ``resume``); no dataset is written then.
     - ``write``: write ``dataset.h5`` at the end (when ``out_dir`` is given).
+    - ``faults0``: initial `FaultState` ``(A, 2)`` (seeded faults); default healthy (zeros).
 
     **Returns:** `CampaignResult`; ``timings`` holds ``compile_s``, ``simulate_s``, ``checkpoint_s``,
     ``dataset_s`` and ``write_s``.
@@ -337,13 +344,16 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
     if shard is not None:
         cfg = dataclasses.replace(cfg, shard=shard)
     mesh = campaign_mesh(cfg)
-    fleet, state = initial(cfg, nominal)
+    fleet, state = initial(cfg, nominal, faults0)
     fleet, state = _place((fleet, state), cfg.aircraft, mesh)
     fn = chunk_function(cfg, grow, mesh)
-    results = _results_like(cfg, fleet, state, fn)
+    t0 = time.perf_counter()
+    compiled = _compiled(fn, fleet, state)
+    timings_compile = time.perf_counter() - t0
+    results = _results_like(cfg, compiled)
     done = 0
     ckpt = None if out_dir is None else Path(out_dir) / "checkpoints"
-    timings = dict(compile_s=0.0, simulate_s=0.0, checkpoint_s=0.0, dataset_s=0.0, write_s=0.0)
+    timings = dict(compile_s=timings_compile, simulate_s=0.0, checkpoint_s=0.0, dataset_s=0.0, write_s=0.0)
     if ckpt is not None:
         ckpt.mkdir(parents=True, exist_ok=True)
         meta = ckpt.parent / "campaign.json"
@@ -363,13 +373,8 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
         raise ValueError(f"stop_after = {stop_after} must be a multiple of chunk = {cfg.chunk}")
     bar = tqdm(total=cfg.flights, initial=done, unit="flight", desc=f"fleet of {cfg.aircraft}", disable=not progress,
                leave=True)
-    compiled = None
     while done < stop:
         t0 = time.perf_counter()
-        if compiled is None:
-            compiled = fn.lower(fleet, state).compile()
-            timings["compile_s"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
         state, per = compiled(fleet, state)
         per = jax.tree.map(np.asarray, per)
         timings["simulate_s"] += time.perf_counter() - t0
@@ -391,6 +396,19 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
         timings["write_s"] = time.perf_counter() - t0
     return CampaignResult(dataset=ds, state=state, fleet=fleet, results=results, timings=timings,
                           n_devices=1 if mesh is None else mesh.devices.size)
+
+
+_COMPILED: dict = {}
+
+
+def _compiled(fn, fleet, state):
+    """``fn`` lowered and compiled for the shapes, dtypes and shardings of its arguments (memoised, so
+    that the compile time is measured once and repeated campaigns do not recompile)."""
+    sig = str(jax.tree.map(lambda a: (a.shape, a.dtype, getattr(a, "sharding", None)), (fleet, state)))
+    k = (fn, sig)
+    if k not in _COMPILED:
+        _COMPILED[k] = fn.lower(fleet, state).compile()
+    return _COMPILED[k]
 
 
 def _store(results, per, sl):
