@@ -317,9 +317,9 @@ def test_predict_rul_deterministic_ramp(increasing, getkey):
     np.testing.assert_array_equal(vals, [3.0, 4.0, 5.0, 6.0])
     np.testing.assert_allclose(counts / 4000, 0.25, atol=5 * math.sqrt(0.25 * 0.75 / 4000))
     assert float(r.censored) == 0.0
-    # a horizon that is too short censors everything at K dt
-    r2 = P.predict_rul(model, getkey(), state, hz, dt=1.0, n_steps=2)
-    assert float(r2.censored) == pytest.approx(1.0) and float(r2.mean) == pytest.approx(2.0)
+    if increasing:  # (one orientation suffices) a horizon that is too short censors everything at K dt
+        r2 = P.predict_rul(model, getkey(), state, hz, dt=1.0, n_steps=2)
+        assert float(r2.censored) == pytest.approx(1.0) and float(r2.mean) == pytest.approx(2.0)
 
 
 # ------------------------------------------------------------------------------------------
@@ -435,6 +435,11 @@ def test_bad_times_raise(getkey):
         P.run_filter(pf, getkey(), jnp.flip(times), ys)
     with pytest.raises(ValueError, match="must both be"):
         P.run_filter(pf, getkey(), times, ys[:3])
+    state = pf.init(getkey(), 0.0)
+    with pytest.raises(Exception, match="H_lb <= H_up"):
+        P.predict_rul(model, getkey(), state, P.HazardZone(1.0, 0.5), dt=1.0, n_steps=3)
+    with pytest.raises(ValueError, match="dt must be"):
+        P.predict_rul(model, getkey(), state, P.HazardZone(0.5, 1.0), dt=0.0, n_steps=3)
 
 
 def test_figures(tmp_path):

@@ -126,7 +126,11 @@ def predict_rul(
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     if not 0.0 < interval < 1.0:
         raise ValueError(f"interval must be in (0, 1), got {interval}")
-    z0 = state.particles
+    if not dt > 0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    z0 = eqx.error_if(
+        state.particles, hazard.lower > hazard.upper, "hazard zone needs H_lb <= H_up (lower <= upper)"
+    )
     dtype = z0.dtype
     n = z0.shape[1]
     w = jnp.exp(state.log_weights)
