@@ -50,7 +50,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 from .. import features as F
 from .. import io
 from .. import scenario as S
-from .. import simulate as sim
+from ..simulate import simulate_batch
 from ..config import ConfigError
 from ..inputs import PairInputs
 from ..params import PairParams
@@ -194,7 +194,7 @@ def _simulate_records(params, inputs, keys, segments, cfg: CampaignConfig, mesh)
     """Simulate a flattened batch of records and return their `Moments` and failure flags."""
     n_warm = round(cfg.warmup_s * cfg.scenario.windows.rate_hz)
     params, inputs, keys = _constrain((params, with_warmup(inputs, n_warm), keys), mesh)
-    res = sim.simulate_batch(params, inputs, keys, record=False, acc=F.moments_accumulator(segments, cfg.jnp_dtype))
+    res = simulate_batch(params, inputs, keys, record=False, acc=F.moments_accumulator(segments, cfg.jnp_dtype))
     return res.acc, res.failed
 
 

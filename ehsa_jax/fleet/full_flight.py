@@ -26,7 +26,7 @@ import numpy as np
 
 from .. import features as F
 from .. import scenario as S
-from .. import simulate as sim
+from ..simulate import simulate_batch
 from ..inputs import PairInputs
 from ..scenario.windows import configuration, one_window
 
@@ -51,16 +51,16 @@ def _make_step(settings_c: S.ScenarioSettings, dtype):
     @jax.jit
     def step(params, flights, keys, i0, flight_index, y, ctrl):
         k_in, k_noise = jax.vmap(lambda k: tuple(jax.random.split(k, 2)))(keys)
-        inputs = jax.vmap(chunk_inputs, in_axes=(0, 0, 0, 0, None))(k_in, flights, i0, flight_index, settings_c)
-        res = sim.simulate_batch(params, inputs, k_noise, y0=y, controller_state=ctrl, record=False, acc=acc)
+        inputs = jax.vmap(lambda k, f, i: chunk_inputs(k, f, i, flight_index, settings_c))(k_in, flights, i0)
+        res = simulate_batch(params, inputs, k_noise, y0=y, controller_state=ctrl, record=False, acc=acc)
         return res.acc, res.final_state, res.controller, res.failed
 
     @jax.jit
     def warm(params, flights, keys, i0, flight_index):
         k_in, k_noise = jax.vmap(lambda k: tuple(jax.random.split(k, 2)))(keys)
-        inputs = jax.vmap(chunk_inputs, in_axes=(0, 0, 0, 0, None))(k_in, flights, i0, flight_index, settings_c)
+        inputs = jax.vmap(lambda k, f, i: chunk_inputs(k, f, i, flight_index, settings_c))(k_in, flights, i0)
         hold = jax.tree.map(lambda a: jnp.broadcast_to(a[:, :1], a.shape), inputs)
-        res = sim.simulate_batch(params, hold, k_noise, record=False)
+        res = simulate_batch(params, hold, k_noise, record=False)
         return res.final_state, res.controller
 
     return step, warm
