@@ -13,9 +13,7 @@ from .params import astype as astype
 from .params import nominal as nominal
 from .sharding import batch_mesh as batch_mesh
 from .sharding import shard_batch as shard_batch
-from .simulate import SimResult as SimResult
-from .simulate import simulate as simulate
-from .simulate import simulate_batch as simulate_batch
+from . import simulate as simulate  # the module: ehsa_jax.simulate.simulate, .simulate_batch, .SimResult
 
 from . import degradation as degradation
 from . import metrics as metrics
