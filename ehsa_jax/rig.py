@@ -49,9 +49,8 @@ import jax.random as jr
 import numpy as np
 
 from . import params as P
-from . import responses as R
-from . import simulate as sim
-from .inputs import PairInputs
+from .inputs import PairInputs, constant_inputs
+from .simulate import DT, simulate_batch
 
 FORMAT = "ehsa_jax.rig/1"
 CHANNELS: tuple[str, ...] = ("lvdt", "spool_lvt", "dp", "coil_current")
@@ -334,13 +333,13 @@ def sensor_sigma(params: P.PairParams) -> dict[str, float]:
 
 def test_inputs(params: P.PairParams, x_cmd, active, k_load) -> PairInputs:
     """Batched `PairInputs` ``(n_tests, T)`` of a set of rig tests."""
-    inputs = [R.command_inputs(params, jnp.asarray(x_cmd[k], params.dtype), k_load=float(k_load[k]),
-                               active=int(active[k])) for k in range(len(active))]
+    inputs = [constant_inputs(jnp.asarray(x_cmd[k], params.dtype), k_load=float(k_load[k]), active=int(active[k]))
+              for k in range(len(active))]
     return jax.tree.map(lambda *a: jnp.stack(a), *inputs)
 
 
 def simulate_rig(params: P.PairParams, key, *, duration_s: float = 0.6, tests: Sequence[RigTest] = RIG_TESTS,
-                 solver: str = "rk4", dt: float = sim.DT, outlier_rate: float = 5e-4,
+                 solver: str = "rk4", dt: float = DT, outlier_rate: float = 5e-4,
                  outlier_sigma: float = 20.0, config: str = "configs/nominal.toml", unit: str = "") -> RigData:
     """Run the rig tests on a pair with the full simulator (noise, ADC/DAC, ``solver``) and record.
 
@@ -366,7 +365,7 @@ def simulate_rig(params: P.PairParams, key, *, duration_s: float = 0.6, tests: S
             continue
         sub = jax.tree.map(lambda a: a[idx], inputs)
         cur = jnp.asarray(current[idx], params.dtype) if mask is open_loop else None
-        res = sim.simulate_batch(params, sub, keys[idx], current=cur, solver=solver, dt=dt)
+        res = simulate_batch(params, sub, keys[idx], current=cur, solver=solver, dt=dt)
         for c in CHANNELS:
             s = np.asarray(res.signals[c])
             if c == "coil_current":

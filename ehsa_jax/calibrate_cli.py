@@ -1,0 +1,279 @@
+"""`ehsa-jax calibrate --rig DATA [--params LIST] [--out DIR]`: identify a unit from its rig file.
+
+Writes to ``DIR`` (default ``calibration_out``):
+- ``calibration.json``: per parameter the true value (when ``<rig>.truth.json`` exists), the
+  estimate (MAP), the posterior mean and 95 % interval, R-hat, ESS, identifiability flags; the
+  initial and final loss, wall times, number of gradient (Jacobian) evaluations;
+- ``calibrated.toml``: a pair configuration (`ehsa_jax.config.load_pair` reads it) with the
+  estimates in ``[actuator1.<subsystem>]`` override tables (shared ones in their table);
+- ``checkpoint/``: orbax checkpoint of the estimate, covariance and posterior samples;
+- figures ``fit_before_after.png``, ``posterior_marginals.png``, ``predictive_2hz.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ehsa-jax calibrate", description=__doc__.split("\n")[0])
+    p.add_argument("--rig", required=True, help="rig file (.npz) written by ehsa_jax.rig")
+    p.add_argument("--params", default=None,
+                   help="comma-separated parameters, e.g. metering.cd,first_stage.k_w (default: ehsa_jax.rig.DEFAULT_PARAMS)")
+    p.add_argument("--out", default="calibration_out", help="output directory")
+    p.add_argument("--tests", default=None, help="comma-separated subset of the rig tests (default: all)")
+    p.add_argument("--starts", type=int, default=2, help="starts, vmapped in one batch")
+    p.add_argument("--lm-iters", type=int, default=10, help="Levenberg-Marquardt iterations per pass")
+    p.add_argument("--adam-steps", type=int, default=0, help="adam steps before LM (0: none)")
+    p.add_argument("--chains", type=int, default=4)
+    p.add_argument("--warmup", type=int, default=400)
+    p.add_argument("--samples", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reference", default=None,
+                   help="calibration.json of a reference unit of known parameters: corrects for the model discrepancy")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, starts=2, lm_iters=10, adam_steps=0,
+              chains=4, warmup=400, samples=500, seed=0, figures=True, reference=None, progress=print) -> dict:
+    """Run the whole calibration of one rig file and write the outputs; returns the JSON report.
+
+    ``reference``: a ``calibration.json`` of a reference unit with known parameters (its rig
+    file had a truth file); its estimation error is the model discrepancy that corrects this
+    unit's estimate and widens its intervals (`ehsa_jax.calibration.apply_discrepancy`).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from . import calibration as C
+    from . import io
+    from . import rig as RG
+
+    t_all = time.time()
+    rig = RG.load_rig(rig_path)
+    if tests:
+        rig = rig.subset(tests)
+    truth = RG.load_truth(rig_path)
+    space = C.make_space(names)  # validates the names before any work
+    prob = C.make_problem(rig, space.names)
+    key = jax.random.key(seed)
+    k_fit, k_post, k_disc = jax.random.split(key, 3)
+    disc = _load_reference(reference, space) if reference else None
+    z_start = np.zeros(len(space.names))
+    loss0 = float(C.batch_loss(prob, jnp.asarray(z_start)[None])[0])
+    fit = C.fit(prob, k_fit, n_starts=starts, lm_iters=lm_iters, adam_steps=adam_steps,
+                progress=(lambda s: progress("  " + s)) if progress else None)
+    prob_f = fit.problem
+    t_lin = time.time()
+    lin = C.linearise(prob_f, fit.z)
+    cov, fisher = C.laplace(prob_f, lin)
+    ident = C.identifiability(prob_f, lin, cov)
+    t_lin = time.time() - t_lin
+    post = C.posterior(prob_f, lin, k_post, n_chains=chains, n_warmup=warmup, n_samples=samples)
+    surr = C.surrogate_check(prob_f, lin, post)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sd_scale = C.theta_to_scale(space, post.samples.reshape(-1, len(space.names))).std(0)
+    if disc:
+        est_c, samp_c = C.apply_discrepancy(space, fit.theta, post.samples, disc, k_disc)
+        flat_c = samp_c.reshape(-1, len(space.names))
+        lo_c, hi_c = np.quantile(flat_c, 0.025, axis=0), np.quantile(flat_c, 0.975, axis=0)
+    per = {}
+    for k, n in enumerate(space.names):
+        d = dict(unit=space.refs[k].unit, estimate=float(fit.theta[k]), posterior_mean=float(post.mean[k]),
+                 interval_95=[float(post.lo[k]), float(post.hi[k])], rhat=float(post.rhat[k]), ess=float(post.ess[k]),
+                 **ident["params"][n])
+        d["posterior_sd_scale"] = float(sd_scale[k])
+        d["log_scale"] = bool(space.log[k])
+        if disc and n in disc:
+            d["discrepancy_scale"] = list(disc[n])
+            d["corrected_estimate"] = float(est_c[k])
+            d["corrected_interval_95"] = [float(lo_c[k]), float(hi_c[k])]
+            # A model error that stays above 2 % of the value (or of the band for a parameter
+            # whose band holds 0) after the correction limits what these tests can tell.
+            half = 0.5 * (hi_c[k] - lo_c[k])
+            if half > 0.02 * _error_scale(space, k, est_c[k]):
+                d["flags"] = [*d["flags"], "model_limited"]
+        d["flagged"] = bool(d["flags"])
+        if truth is not None and n in truth:
+            tv = truth[n]
+            den = _error_scale(space, k, tv)
+            d["true"] = tv
+            d["inside_95"] = bool(post.lo[k] <= tv <= post.hi[k])
+            d["rel_error"] = float((fit.theta[k] - tv) / den)
+            if disc and n in disc:
+                d["inside_95_corrected"] = bool(lo_c[k] <= tv <= hi_c[k])
+                d["rel_error_corrected"] = float((est_c[k] - tv) / den)
+        per[n] = d
+    report = dict(
+        rig=str(rig_path), tests=rig.tests, params=per, correlation=ident["correlation"],
+        initial_loss=loss0, final_loss=fit.loss, n_gradient_steps=fit.n_grad, starts=int(fit.z_starts.shape[0]),
+        loss_starts=fit.loss_starts.tolist(), loss_history=fit.history,
+        wall_s=dict(fit=fit.wall_s, fit_compile=fit.compile_s, linearise=t_lin, posterior=post.wall_s,
+                    total=time.time() - t_all),
+        nuts=dict(chains=chains, warmup=warmup, samples=samples, accept=post.accept, divergences=post.divergences,
+                  max_rhat=float(np.max(post.rhat)), min_ess=float(np.min(post.ess)),
+                  surrogate_loglik_error=surr, likelihood="linearised at the MAP, tempered per group"),
+        group_scale={g: float(s) for g, s in zip(lin.group_names, np.asarray(prob_f.group_scale).reshape(-1))},
+        group_temper={g: float(s) for g, s in zip(lin.group_names, lin.temper)},
+    )
+    C.write_toml(out / "calibrated.toml", {n: float(v) for n, v in zip(space.names, fit.theta)},
+                 header=f"Calibrated from {Path(rig_path).name} by ehsa_jax.calibration (MAP estimates).")
+    io.save_checkpoint(out / "checkpoint", 0, dict(z=np.asarray(fit.z), theta=np.asarray(fit.theta), cov_z=cov,
+                                                   fisher_z=fisher, samples=post.samples))
+    if figures:
+        _figures(out, prob_f, jnp.asarray(z_start), jnp.asarray(fit.z), lin, post, truth)
+    report["wall_s"]["total"] = time.time() - t_all
+    (out / "calibration.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def _error_scale(space, k, value):
+    """Denominator of relative errors: |value|, or the half tolerance band for a band holding 0."""
+    from . import rig as RG
+
+    lo, hi, _ = RG.tolerance(space.names[k])
+    if lo < 0 < hi:
+        return 0.5 * (hi - lo)
+    return abs(float(value))
+
+
+def _load_reference(path, space):
+    """Model discrepancy ``{name: (b, u)}`` from a reference unit's ``calibration.json``."""
+    from . import calibration as C
+
+    try:
+        rep = json.loads(Path(path).read_text())
+        per = rep["params"]
+    except (OSError, ValueError, KeyError) as err:
+        raise ValueError(f"reference {path}: not a calibration.json ({err})") from None
+    disc = {}
+    for k, n in enumerate(space.names):
+        d = per.get(n)
+        if d is None or "true" not in d:
+            continue
+        s_est = C.theta_to_scale(space, np.full(len(space.names), d["estimate"]))[k]
+        s_true = C.theta_to_scale(space, np.full(len(space.names), d["true"]))[k]
+        disc[n] = (float(s_est - s_true), float(d.get("posterior_sd_scale", 0.0)))
+    return disc
+
+
+def _figures(out, prob, z0, z1, lin, post, truth):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import calibration as C
+    from . import rig as RG
+
+    s0 = np.asarray(C.signals_at(prob, z0))
+    s1 = np.asarray(C.signals_at(prob, z1))
+    data = np.asarray(prob.batch.data)
+    rate = float(prob.base.controller.rate_hz)
+    tests = prob.batch.tests
+    n = len(tests)
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.2 * n), squeeze=False)
+    t = np.arange(data.shape[1]) / rate
+    for ib, name in enumerate(tests):
+        for j, (ch, scale, unit) in enumerate((("lvdt", 1e3, "mm"), ("dp", 1e-6, "MPa"))):
+            if name == "flow_gain" and ch == "dp":
+                ch, scale, unit = "spool_lvt", 1e6, "um"
+            ic = RG.CHANNELS.index(ch)
+            act = 1 if (name == "standby_sine" and ch == "dp") else 0
+            ax = axes[ib, j]
+            ax.plot(t, data[ib, :, act, ic] * scale, ".", ms=1.5, color="0.5", label="measured")
+            ax.plot(t, s0[ib, :, act, ic] * scale, lw=1, label="before (band centre)")
+            ax.plot(t, s1[ib, :, act, ic] * scale, lw=1, label="after (MAP)")
+            ax.set_ylabel(f"{ch} act{act + 1} [{unit}]", fontsize=7)
+            ax.set_title(name, fontsize=8)
+    axes[0, 0].legend(fontsize=6)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(out / "fit_before_after.png", dpi=110)
+    plt.close(fig)
+
+    names = prob.space.names
+    cols = min(5, len(names))
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3 * cols, 2.4 * rows), squeeze=False)
+    flat = post.samples.reshape(-1, len(names))
+    for k, nm in enumerate(names):
+        ax = axes[k // cols, k % cols]
+        ax.hist(flat[:, k], bins=40, density=True, color="C0", alpha=0.7)
+        ax.axvline(post.lo[k], color="C0", ls=":")
+        ax.axvline(post.hi[k], color="C0", ls=":")
+        if truth and nm in truth:
+            ax.axvline(truth[nm], color="k", lw=1.5, label="true")
+        ax.set_title(nm, fontsize=8)
+        ax.tick_params(labelsize=6)
+    for k in range(len(names), rows * cols):
+        axes[k // cols, k % cols].axis("off")
+    fig.tight_layout()
+    fig.savefig(out / "posterior_marginals.png", dpi=110)
+    plt.close(fig)
+
+    if "sine_small" in tests:
+        mean, lo, hi, lo_o, hi_o = C.predictive_band(prob, lin, post, "sine_small", "lvdt", 0)
+        ib = tests.index("sine_small")
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        ax.fill_between(t, lo_o * 1e3, hi_o * 1e3, color="C1", alpha=0.2, label="95 % predictive (with noise)")
+        ax.fill_between(t, lo * 1e3, hi * 1e3, color="C1", alpha=0.6, label="95 % posterior band")
+        ax.plot(t, data[ib, :, 0, 0] * 1e3, ".", ms=2, color="0.3", label="measured LVDT")
+        ax.plot(t, np.asarray(prob.batch.inputs.x_cmd[ib]) * 1e3, "k--", lw=0.8, label="command")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("rod position [mm]")
+        ax.set_title("2 Hz sine, 2 mm: posterior predictive")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "predictive_2hz.png", dpi=110)
+        plt.close(fig)
+
+
+def main(argv=None) -> int:
+    """Entry point of ``ehsa-jax calibrate``; errors exit with a message naming what is wrong."""
+    args = _parser().parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from . import calibration as C
+    from . import rig as RG
+
+    names = [s.strip() for s in args.params.split(",") if s.strip()] if args.params else None
+    tests = [s.strip() for s in args.tests.split(",") if s.strip()] if args.tests else None
+    try:
+        rig = RG.load_rig(args.rig)
+        if tests:
+            rig.subset(tests)
+        space = C.make_space(names)
+        if args.reference:
+            from .calibrate_cli import _load_reference
+
+            _load_reference(args.reference, space)
+    except (RG.RigFileError, ValueError) as err:
+        raise SystemExit(f"ehsa-jax calibrate: error: {err}") from None
+    say = (lambda s: None) if args.quiet else print
+    rep = calibrate(args.rig, names, args.out, tests=tests, starts=args.starts, lm_iters=args.lm_iters,
+                    adam_steps=args.adam_steps, chains=args.chains, warmup=args.warmup, samples=args.samples,
+                    seed=args.seed, figures=not args.no_figures, reference=args.reference, progress=say)
+    if not args.quiet:
+        print(f"{'parameter':28s} {'estimate':>12s} {'95 % interval':>27s} {'true':>12s}  flags")
+        for n, d in rep["params"].items():
+            tv = f"{d['true']:.5g}" if "true" in d else "-"
+            print(f"{n:28s} {d['estimate']:12.5g} [{d['interval_95'][0]:11.5g}, {d['interval_95'][1]:11.5g}] "
+                  f"{tv:>12s}  {','.join(d['flags'])}")
+        print(f"loss {rep['initial_loss']:.5g} -> {rep['final_loss']:.5g}; {rep['n_gradient_steps']} Jacobian "
+              f"evaluations; {rep['wall_s']['total']:.1f} s; written to {args.out}/calibration.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

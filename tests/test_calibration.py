@@ -1,0 +1,147 @@
+"""Calibration: bijectors and priors, gradients against central finite differences (float64),
+a self-consistent fit, identifiability flags, NUTS diagnostics, outputs and errors."""
+
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ehsa_jax import calibration as C
+from ehsa_jax import params as P
+from ehsa_jax import rig as RG
+
+NAMES = ("metering.cd", "first_stage.k_w")
+N_TICKS = 150
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    """A small rig (one closed-loop sine, one open-loop current sine, 150 ticks) made by the
+    calibration model itself at a known θ, plus Gaussian noise at the channel sigmas."""
+    base = P.nominal(jnp.float64)
+    rate = float(base.controller.rate_hz)
+    tests = (RG.RigTest("sine", False, 0, "sine", 2.0e-3, 8.0), RG.RigTest("cur", True, 0, "current_sine", 4.0e-3, 8.0))
+    defs = [RG.test_signals(t, N_TICKS, rate) for t in tests]
+    sigma = RG.sensor_sigma(base)
+    empty = RG.RigData({c: np.zeros((2, N_TICKS, 2)) for c in RG.CHANNELS}, np.stack([d[0] for d in defs]),
+                       np.stack([d[1] for d in defs]), np.array([False, True]), np.zeros(2, np.int64), np.zeros(2),
+                       dict(format=RG.FORMAT, tests=["sine", "cur"], rate_hz=rate, sigma=sigma))
+    truth = {"metering.cd": 0.72, "first_stage.k_w": 260.0}
+    unit = RG.apply_values(base, truth)
+    clean = np.asarray(C.model_signals(unit, C.rig_batch(unit, empty)))
+    rng = np.random.default_rng(0)
+    sig = {c: clean[..., k] + sigma[c] * rng.normal(size=clean.shape[:-1]) for k, c in enumerate(RG.CHANNELS)}
+    rig = RG.RigData(sig, empty.x_cmd, empty.current, empty.open_loop, empty.active, empty.k_load, empty.meta)
+    return C.make_problem(rig, NAMES, base=base), truth
+
+
+def test_bijector_roundtrip_and_prior():
+    space = C.make_space()
+    assert space.names == RG.DEFAULT_PARAMS
+    z = jnp.linspace(-3.0, 3.0, len(space.names))
+    theta = C.to_physical(space, z)
+    np.testing.assert_allclose(np.asarray(C.to_unconstrained(space, theta)), np.asarray(z), rtol=1e-9, atol=1e-9)
+    for k, r in enumerate(space.refs):
+        assert r.range[0] <= float(theta[k]) <= r.range[1]
+    # z = 0 is the centre of the (log-)band where the box is not clipped by the metadata range
+    mid = np.asarray(C.to_scale(space, jnp.zeros(len(space.names))))
+    sym = np.isclose(np.asarray(space.lo) + np.asarray(space.hi), 2 * np.asarray(space.mean), rtol=1e-12, atol=1e-30)
+    assert sym.sum() >= len(space.names) - 1
+    np.testing.assert_allclose(mid[sym], np.asarray(space.mean)[sym], rtol=1e-12, atol=1e-30)
+    assert np.isfinite(float(C.log_prior(space, z)))
+    with pytest.raises(ValueError, match="duplicate"):
+        C.make_space(["metering.cd", "metering.cd"])
+
+
+def _central_differences(prob, z, h=1e-5):
+    def f(q):
+        return float(C.batch_loss(prob, q[None])[0]) * prob.n_residuals
+
+    return np.array([(f(z.at[k].add(h)) - f(z.at[k].add(-h))) / (2 * h) for k in range(z.shape[0])])
+
+
+def test_gradient_matches_central_differences(synthetic):
+    """Forward mode (the Jacobian that Levenberg-Marquardt and the posterior use) against central
+    differences of the objective, float64."""
+    prob, _ = synthetic
+    z = jnp.asarray([0.3, -0.4])
+    r, jac = C._residuals_and_jacobian(prob, z)
+    g_fwd = np.asarray(jac.T @ (C.irls_weights(prob, r) * r) + jax.jacfwd(
+        lambda q: 0.5 * jnp.sum(C.prior_residuals(prob.space, q) ** 2))(z))
+    g_fd = _central_differences(prob, z)
+    np.testing.assert_allclose(g_fwd, g_fd, rtol=1e-5)
+    assert np.all(np.abs(g_fd) > 1.0)  # the test is not vacuous
+
+
+@pytest.mark.slow
+def test_reverse_gradient_matches_central_differences(synthetic):
+    """Reverse mode through the scan with per-tick checkpoints (the adam phase) against central differences."""
+    prob, _ = synthetic
+    z = jnp.asarray([0.3, -0.4])
+    g_rev = np.asarray(jax.jit(jax.grad(lambda q: C.objective(prob, q, checkpoint=True)))(z))
+    np.testing.assert_allclose(g_rev, _central_differences(prob, z), rtol=1e-5)
+
+
+def test_fit_identifiability_and_posterior(synthetic, getkey):
+    prob, truth = synthetic
+    res = C.fit(prob, getkey(), n_starts=2, lm_iters=5, rescale_groups=False)
+    assert res.z_starts.shape == (2, 2) and res.loss_starts.shape == (2,)
+    assert res.history[-1] <= res.history[0]
+    lin = C.linearise(prob, res.z)
+    cov, fisher = C.laplace(prob, lin)
+    idf = C.identifiability(prob, lin, cov)
+    for k, n in enumerate(NAMES):
+        sd = idf["params"][n]["laplace_sd"]
+        assert abs(res.theta[k] - truth[n]) < 5 * sd + 1e-3 * truth[n], (n, res.theta[k], truth[n], sd)
+        assert "at_bound" not in idf["params"][n]["flags"], idf["params"][n]
+    post = C.posterior(prob, lin, getkey(), n_chains=2, n_warmup=100, n_samples=150)
+    assert post.samples.shape == (2, 150, 2)
+    assert np.all(post.rhat < 1.1) and np.all(post.ess > 50)
+    assert np.all(post.lo < post.mean) and np.all(post.mean < post.hi)
+
+
+def test_unidentifiable_parameter_is_flagged(synthetic):
+    """The standby damping of actuator 1 has no effect on tests where actuator 1 is active."""
+    prob, truth = synthetic
+    p2 = C.with_space(prob, ("metering.cd", "mode_valve.c_damp"))
+    p2 = eqx.tree_at(lambda p: p.base, p2, RG.apply_values(p2.base, {"first_stage.k_w": truth["first_stage.k_w"]}))
+    z_true = C.to_unconstrained(p2.space, jnp.asarray([truth["metering.cd"], 5.0e4]))
+    lin = C.linearise(p2, z_true)
+    cov, _ = C.laplace(p2, lin)
+    flags = C.identifiability(p2, lin, cov)["params"]
+    assert "not_identifiable" in flags["mode_valve.c_damp"]["flags"]
+    assert "not_identifiable" not in flags["metering.cd"]["flags"]
+
+
+def test_calibration_toml_loads(synthetic, tmp_path):
+    prob, truth = synthetic
+    values = dict(truth, **{"fluid.bulk_liquid": 1.6e9})
+    path = C.write_toml(tmp_path / "calibrated.toml", values)
+    from ehsa_jax.config import load_pair
+
+    p = load_pair(path, dtype=jnp.float64)
+    assert float(p.actuators.metering.cd[0]) == pytest.approx(0.72)
+    assert float(p.actuators.metering.cd[1]) == pytest.approx(0.7)  # actuator 2 keeps the nominal
+    assert float(p.actuators.first_stage.k_w[0]) == pytest.approx(260.0)
+    assert float(p.fluid.bulk_liquid) == pytest.approx(1.6e9)
+
+
+def test_cli_errors(tmp_path):
+    from ehsa_jax import calibrate_cli
+
+    with pytest.raises(SystemExit, match="rig file not found"):
+        calibrate_cli.main(["--rig", str(tmp_path / "none.npz"), "--out", str(tmp_path / "o")])
+    (tmp_path / "junk.npz").write_text("junk")
+    with pytest.raises(SystemExit, match="not a readable"):
+        calibrate_cli.main(["--rig", str(tmp_path / "junk.npz"), "--out", str(tmp_path / "o")])
+    rig = RG.RigData({c: np.zeros((1, 20, 2)) for c in RG.CHANNELS}, np.zeros((1, 20)), np.zeros((1, 20, 2)),
+                     np.array([False]), np.zeros(1, np.int64), np.zeros(1),
+                     dict(format=RG.FORMAT, tests=["a"], rate_hz=1e3, sigma={c: 1.0 for c in RG.CHANNELS}))
+    RG.save_rig(tmp_path / "ok.npz", rig)
+    with pytest.raises(SystemExit, match="unknown parameter 'metering.nope'"):
+        calibrate_cli.main(["--rig", str(tmp_path / "ok.npz"), "--params", "metering.cd,metering.nope"])
+    assert not (tmp_path / "o" / "calibration.json").exists()
+    json.dumps({})
