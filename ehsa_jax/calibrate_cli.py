@@ -88,7 +88,9 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
     per = {}
     for k, n in enumerate(space.names):
         d = dict(unit=space.refs[k].unit, estimate=float(fit.theta[k]), posterior_mean=float(post.mean[k]),
-                 interval_95=[float(post.lo[k]), float(post.hi[k])], rhat=float(post.rhat[k]), ess=float(post.ess[k]),
+                 interval_95=[float(post.lo[k]), float(post.hi[k])],
+                 rhat=None if np.isnan(post.rhat[k]) else float(post.rhat[k]),
+                 ess=None if np.isnan(post.ess[k]) else float(post.ess[k]),
                  **ident["params"][n])
         d["posterior_sd_scale"] = float(sd_scale[k])
         d["log_scale"] = bool(space.log[k])
@@ -119,8 +121,9 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
         wall_s=dict(fit=fit.wall_s, fit_compile=fit.compile_s, linearise=t_lin, posterior=post.wall_s,
                     total=time.time() - t_all),
         nuts=dict(chains=chains, warmup=warmup, samples=samples, accept=post.accept, divergences=post.divergences,
-                  max_rhat=float(np.max(post.rhat)), min_ess=float(np.min(post.ess)),
-                  surrogate_loglik_error=surr, likelihood="linearised at the MAP, tempered per group"),
+                  max_rhat=float(np.nanmax(post.rhat)), min_ess=float(np.nanmin(post.ess)),
+                  held_at_bound=[n for n, r in zip(space.names, post.rhat) if np.isnan(r)],
+                  surrogate_loglik_error=surr, likelihood="linearised at the MAP, group scales of the fit, tempered"),
         group_scale={g: float(s) for g, s in zip(lin.group_names, np.asarray(prob_f.group_scale).reshape(-1))},
         group_temper={g: float(s) for g, s in zip(lin.group_names, lin.temper)},
     )

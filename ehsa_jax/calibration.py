@@ -619,12 +619,17 @@ def physical_jacobian(prob: Problem, z):
 
 
 @eqx.filter_jit
-def _nuts_chains(prob: Problem, sur: Surrogate, cov, k_adapt, k_sample, z_init, n_warmup: int, n_samples: int):
-    """Window adaptation + NUTS sampling, vmapped over chains (one compilation per problem shape)."""
+def _nuts_chains(prob: Problem, sur: Surrogate, cov, free, k_adapt, k_sample, z_init, n_warmup: int, n_samples: int):
+    """Window adaptation + NUTS sampling, vmapped over chains (one compilation per problem shape).
+
+    Parameters with ``free`` False are held at the optimum: their coordinates carry a standard
+    normal that the likelihood ignores (fixed shapes whatever the mask).
+    """
     import blackjax
 
     def logdensity(z):
-        return surrogate_logdensity(prob, sur, z)
+        zz = jnp.where(free, z, sur.z0)
+        return surrogate_logdensity(prob, sur, zz) - 0.5 * jnp.sum(jnp.where(free, 0.0, z * z))
 
     adapt = blackjax.window_adaptation(blackjax.nuts, logdensity, is_mass_matrix_diagonal=False,
                                        initial_inverse_mass_matrix=cov)
@@ -664,19 +669,29 @@ def posterior(prob: Problem, lin: Linearisation, key, *, n_chains: int = 4, n_wa
     sur = surrogate(prob, lin)
     k_init, k_adapt, k_sample = jr.split(key, 3)
     cov, _ = laplace(prob, lin)
+    # A parameter at its box edge sits in the flat tail of its sigmoid, where the linearised
+    # posterior is improper in practice (chains drift, R-hat explodes): it is held at its
+    # estimate (and flagged "at_bound" by `identifiability`).
+    u = np.asarray(jax.nn.sigmoid(jnp.asarray(lin.z)))
+    free = (u > FLAG_EDGE) & (u < 1 - FLAG_EDGE)
+    cov = np.where(np.outer(free, free), cov, np.eye(len(free)))
     sd = np.sqrt(np.diag(cov))
-    z_init = jnp.asarray(lin.z)[None, :] + jnp.asarray(sd)[None, :] * jr.normal(k_init, (n_chains, len(sd)))
+    z_init = np.where(free[None, :], lin.z[None, :] + sd[None, :] * np.asarray(jr.normal(k_init, (n_chains, len(sd)))),
+                      np.asarray(jr.normal(k_init, (n_chains, len(sd)))))
     # blackjax's adaptation schedule mixes Python ints and bools: it needs standard promotion
     # (the test suite runs with strict promotion).
     with jax.numpy_dtype_promotion("standard"):
-        pos, acc, div = _nuts_chains(prob, sur, jnp.asarray(cov), jr.split(k_adapt, n_chains),
-                                     jr.split(k_sample, n_chains), z_init, n_warmup, n_samples)
+        pos, acc, div = _nuts_chains(prob, sur, jnp.asarray(cov), jnp.asarray(free), jr.split(k_adapt, n_chains),
+                                     jr.split(k_sample, n_chains), jnp.asarray(z_init), n_warmup, n_samples)
+    pos = jnp.where(jnp.asarray(free), pos, jnp.asarray(lin.z))
     theta = jax.vmap(jax.vmap(lambda q: to_physical(prob.space, q)))(pos)
     theta = np.asarray(theta)
     from blackjax.diagnostics import effective_sample_size, potential_scale_reduction
 
     rhat = np.asarray(potential_scale_reduction(jnp.asarray(theta)))
     ess = np.asarray(effective_sample_size(jnp.asarray(theta)))
+    rhat = np.where(free, rhat, np.nan)  # held parameters have no chain statistics
+    ess = np.where(free, ess, np.nan)
     flat = theta.reshape(-1, theta.shape[-1])
     return Posterior(theta, flat.mean(0), np.quantile(flat, 0.025, axis=0), np.quantile(flat, 0.975, axis=0),
                      rhat, ess, float(np.mean(acc)), int(np.sum(div)), time.time() - t0)

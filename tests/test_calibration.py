@@ -145,3 +145,26 @@ def test_cli_errors(tmp_path):
         calibrate_cli.main(["--rig", str(tmp_path / "ok.npz"), "--params", "metering.cd,metering.nope"])
     assert not (tmp_path / "o" / "calibration.json").exists()
     json.dumps({})
+
+
+@pytest.mark.slow
+def test_acceptance_ten_rig_units(tmp_path):
+    """Issue 4 acceptance: 10 random rig units (RK4, noise and converters in the loop, outliers);
+    for every parameter that is identifiable (flagged in at most 1 unit of 10), the true value
+    lies inside the (discrepancy-corrected) 95 % interval for >= 9 units and the relative error
+    is <= 2 %; at least the valve gains (C_d, k_w, M0) are identifiable."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "identification", Path(__file__).resolve().parents[1] / "experiments" / "identification.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    summary = mod.run(10, tmp_path, progress=lambda s: None)
+    ident = [n for n, d in summary["params"].items() if d["identifiable"]]
+    assert {"metering.cd", "first_stage.k_w", "torque_motor.mmf_magnet"} <= set(ident), summary["params"]
+    for n in ident:
+        d = summary["params"][n]
+        assert d["inside_95_corrected"] >= 9, (n, d)
+        assert d["rel_error_corrected_abs_max"] <= 0.02, (n, d)
+    assert summary["nuts"]["max_rhat"] < 1.05
