@@ -22,6 +22,7 @@ import pytest
 
 from ehsa_jax import features as F
 from ehsa_jax import fleet, io
+from ehsa_jax.fleet import campaign as C
 from ehsa_jax.config import ConfigError, load_toml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,22 +121,37 @@ def test_apply_faults_maps_fault_state_to_parameters(quick):
     assert all(bool(jnp.array_equal(u, v)) for u, v in zip(jax.tree.leaves(healthy), jax.tree.leaves(nominal)))
 
 
-def test_grow_hook_is_called_with_the_flight_usage(quick):
+def test_grow_hook_receives_the_flight_usage_and_its_result_is_carried(quick):
     cfg, _ = quick
     seen = []
 
     def grow(faults, usage, inc):
         seen.append((type(faults), type(usage), sorted(inc)))
-        return fleet.FaultState(faults.crack_m + inc["load_cycles"], faults.demag, faults.jet_offset_m,
+        return fleet.FaultState(faults.crack_m + 1e-6 * inc["load_cycles"], faults.demag, faults.jet_offset_m,
                                 faults.backlash_m)
 
-    st = fleet.init_state(jax.random.key(0), 1, cfg.jnp_dtype)
-    one = jax.tree.map(lambda a: a[0], (st.key, st.faults, st.usage))
-    out, faults, usage = jax.eval_shape(lambda k, f, u: fleet.plan_flight(k, jnp.int32(0), f, u, cfg, grow),
-                                        *one)
+    dt = cfg.jnp_dtype
+    st = fleet.init_state(jax.random.key(0), 1, dt)
+    faults, usage = jax.tree.map(lambda a: a[0], (st.faults, st.usage))
+    inc = dict(flight_hours=jnp.asarray(5.0, dt), load_cycles=jnp.asarray(40.0, dt), large_cycles=jnp.asarray(2.0, dt),
+               gust_exceedances=jnp.asarray(3.0, dt), cmd_travel_m=jnp.asarray(0.2, dt),
+               active_hours=jnp.asarray([5.0, 0.0], dt))
+    f1, u1 = C.advance(faults, usage, inc, grow)
+    f2, u2 = C.advance(f1, u1, inc, grow)
+    np.testing.assert_allclose(f2.crack_m, 80e-6, rtol=1e-6)
+    np.testing.assert_allclose(u2.flight_hours, 10.0)
+    np.testing.assert_allclose(u2.active_hours, [10.0, 0.0])
+    # the healthy hook is the identity
+    f3, _ = C.advance(faults, usage, inc)
+    assert f3 is faults
+    # run_chunk calls the hook once per traced flight step with the fault state, the accumulated
+    # usage and the flight's usage (traced only, no compilation)
+    seen.clear()
+    fl, st2 = C.initial(cfg, fleet.load_campaign(QUICK)[1])
+    new_state, out = jax.eval_shape(lambda p, s: C.run_chunk(p, s, cfg=cfg, grow=grow), fl, st2)
     assert seen == [(fleet.FaultState, fleet.UsageState, ["active_hours", "cmd_travel_m", "flight_hours",
                                                           "gust_exceedances", "large_cycles", "load_cycles"])]
-    assert faults.crack_m.shape == (2,) and out["faults"].shape == (2, 4)
+    assert out["faults"].shape == (cfg.aircraft, cfg.chunk, 2, 4) and new_state.faults.crack_m.shape == (cfg.aircraft, 2)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -340,7 +356,8 @@ def test_moments_merge_equal_one_pass(getkey):
     meas, _ = F.derive(whole)
     np.testing.assert_allclose(meas["i_mean_a"][0], jnp.mean(i, 0), rtol=1e-10)
     np.testing.assert_allclose(meas["i_std_a"][0], jnp.std(i, 0), rtol=1e-10)
-    slope = jnp.sum((i - i.mean(0)) * (xv - xv.mean(0)), 0) / jnp.sum((i - i.mean(0)) ** 2, 0)
+    di, dx = i - i.mean(0, keepdims=True), xv - xv.mean(0, keepdims=True)
+    slope = jnp.sum(di * dx, 0) / jnp.sum(di**2, 0)
     np.testing.assert_allclose(meas["gain_m_a"][0], slope, rtol=1e-10)
     np.testing.assert_allclose(meas["travel_m"][0], jnp.sum(jnp.abs(jnp.diff(y, axis=0)), 0), rtol=1e-10)
     # a warm-up outside the segment is skipped; a masked piece contributes nothing

@@ -13,11 +13,15 @@
    accumulated inside the simulation loop (`ehsa_jax.features`): no signal is stored.
 
 **Chunked, two-phase schedule.** Fault growth is driven by the usage track, not by the windows, so
-each chunk of ``chunk`` flights first scans the cheap usage/fault phase over its flights (carrying
-the `FleetState`), then simulates every window and check of the chunk in two large batches —
-aircraft × flights-in-chunk × windows (and × 4 checks): one jitted step per controller tick for
-hundreds of systems, instead of tens. Memory is bounded by the chunk (∝ chunk × aircraft × (K + 4)
-× ticks), whatever the number of flights. The whole chunk is one jitted function, compiled once.
+each chunk of ``chunk`` flights first runs the cheap usage/fault phase as a `lax.scan` over its
+flights (vmap over aircraft, carrying the `FleetState`: keys, flight index, faults, usage; each
+step generates the flight's usage track and the inputs of its records), then simulates every window
+and check of the chunk in two large batches — aircraft × flights-in-chunk × windows (and × 4
+checks), each record with the parameters under its own flight's fault state: one jitted step per
+controller tick for hundreds of systems instead of tens. Memory is bounded by the chunk
+(∝ chunk × aircraft × (K + 4) × ticks), whatever the number of flights. The whole chunk is one
+jitted function, compiled once. (Generating the scenarios of all flights of a chunk in parallel
+instead of in the scan measured slower here, 90 vs 51 s per chunk of the paper campaign.)
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
 (split once per flight, never reused) and the fleet key, both from ``seed``: the same seed gives the
@@ -127,12 +131,15 @@ def check_conditions(check: PairInputs, cond: dict):
     ], axis=-1)
 
 
-def plan_flight(key, flight_index, faults, usage, cfg: CampaignConfig, grow: GrowFn):
-    """The usage/fault phase of one flight of one aircraft, and the inputs of its records.
+def flight_scenario(key, flight_index, cfg: CampaignConfig):
+    """The scenario of one flight of one aircraft: usage track, usage, and the inputs of its records.
 
-    **Returns:** ``(out, faults_next, usage_next)``; ``out`` holds the window and check inputs
-    (`PairInputs` ``(K, T_w)``, ``(4, T_c)``), their sensor-noise keys, conditions ``W``, start times,
-    the flight summary and the fault state *during* the flight (before growth).
+    Depends only on the flight's key and index (the environment does not depend on the faults), so
+    all flights of a chunk are generated in parallel.
+
+    **Returns:** dict with the window and check inputs (`PairInputs` ``(K, T_w)``, ``(4, T_c)``), their
+    sensor-noise keys, conditions ``W_w`` ``(K, n_W)`` / ``W_c`` ``(4, n_W)``, start times ``t_w`` /
+    ``t_c`` [s], the flight ``summary`` and its usage increments ``inc`` (`state.flight_usage`).
     """
     s, dtype = cfg.scenario, cfg.jnp_dtype
     k_flight, k_win, k_check, k_nw, k_nc = jax.random.split(key, 5)
@@ -143,18 +150,32 @@ def plan_flight(key, flight_index, faults, usage, cfg: CampaignConfig, grow: Gro
     summary = S.usage_summary(flight, s)
     exc = gust_exceedances(flight.usage.f_dist_n, cfg.gust_exceedance_n)
     summary["gust_exceedances"] = exc
-    active = flight_index % 2
-    inc = flight_usage(summary, exc, active)
-    usage_next = accumulate(usage, inc)
-    faults_next = grow(faults, usage_next, inc)
     i0 = window_start_index(flight, s)
-    out = dict(
+    return dict(
         win=win, check=check,
         key_w=jax.random.split(k_nw, s.windows.count), key_c=jax.random.split(k_nc, S.N_CONFIGURATIONS),
         W_w=window_conditions(flight, win, s), W_c=check_conditions(check, cond),
         t_w=flight.usage.time_s[i0], t_c=cond["t_start_s"],
-        summary=summary, faults=faults.as_array(), usage=usage_next,
+        summary=summary, inc=flight_usage(summary, exc, flight_index % 2),
     )
+
+
+def advance(faults: FaultState, usage: UsageState, inc: dict, grow: GrowFn = grow_faults):
+    """After one flight of one aircraft: accumulate its usage, then call the growth hook.
+
+    **Returns:** ``(faults_next, usage_next)``.
+    """
+    usage_next = accumulate(usage, inc)
+    return grow(faults, usage_next, inc), usage_next
+
+
+def plan_flight(key, flight_index, faults, usage, cfg: CampaignConfig, grow: GrowFn = grow_faults):
+    """`flight_scenario` then `advance`, for one flight of one aircraft (what `run_chunk` does for a
+    chunk, flight by flight). **Returns:** ``(out, faults_next, usage_next)``; ``out["faults"]`` is
+    the fault state during the flight ``(2, 4)``."""
+    out = flight_scenario(key, flight_index, cfg)
+    faults_next, usage_next = advance(faults, usage, out["inc"], grow)
+    out.update(faults=faults.as_array(), usage=usage_next)
     return out, faults_next, usage_next
 
 
@@ -211,16 +232,18 @@ def run_chunk(fleet: PairParams, state: FleetState, *, cfg: CampaignConfig, grow
     n_a = state.key.shape[0]
     n_c, k_w = cfg.chunk, cfg.scenario.windows.count
 
+    # The usage/fault phase: lax.scan over the chunk's flights, vmap over aircraft.
     def one_flight(st: FleetState, _):
-        keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)  # (A, 2)
+        keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)  # (A, 2): next key, this flight's key
         out, faults, usage = jax.vmap(plan_flight, in_axes=(0, None, 0, 0, None, None))(
             keys[:, 1], st.flight, st.faults, st.usage, cfg, grow)
+        out.pop("inc")
         out["flight"] = st.flight
         return FleetState(key=keys[:, 0], flight=st.flight + 1, faults=faults, usage=usage), out
 
     state, per = jax.lax.scan(one_flight, state, None, length=n_c)
-    # (C, A, ...) -> (A, C, ...): aircraft-major, so that sharding the flattened batch splits aircraft.
     flight_idx = per.pop("flight")
+    # (C, A, ...) -> (A, C, ...): aircraft-major, so that sharding the flattened batch splits aircraft.
     per = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), per)
 
     faults_now = per["faults"]  # (A, C, 2, 4)
