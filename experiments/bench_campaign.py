@@ -71,14 +71,20 @@ def run(quick: bool = False) -> list[dict]:
     other = wall - t["compile_s"] - t["simulate_s"] - t["checkpoint_s"] - t["dataset_s"] - t["write_s"]
     total = t["compile_s"] + sim_s + (t["checkpoint_s"] + t["dataset_s"] + t["write_s"] + other) * scale
     dev = f"{res.n_devices} x {jax.devices()[0].platform}"
+    chunks = np.asarray(t["chunk_wall_s"])
     recs = [
         _rec("healthy_campaign_wall_s", total, "s", devices=dev, aircraft=cfg.aircraft, flights=full_flights, **extra),
         _rec("compile_s", t["compile_s"], "s", devices=dev),
         _rec("simulation_s", sim_s, "s", devices=dev, **extra),
+        _rec("chunk_wall_median_s", float(np.median(chunks)), "s", chunks=len(chunks), chunk_flights=cfg.chunk,
+             min=float(chunks.min()), max=float(chunks.max())),
+        _rec("simulation_from_median_chunk_s", float(np.median(chunks)) * full_flights / cfg.chunk, "s",
+             note="median chunk wall time x number of chunks (robust to a loaded machine)"),
         _rec("checkpoint_s", t["checkpoint_s"] * scale, "s", **extra),
         _rec("dataset_write_s", (t["dataset_s"] + t["write_s"]) * scale, "s", dataset_bytes=size * scale, **extra),
-        _rec("simulated_s_per_wall_s", hifi / t["simulate_s"], "s/s", devices=dev,
-             note="high-fidelity system-seconds (windows + checks + warm-ups) per second of simulation wall time"),
+        _rec("simulated_s_per_wall_s", hifi / (float(np.median(chunks)) * cfg.flights / cfg.chunk), "s/s", devices=dev,
+             note="high-fidelity system-seconds (windows + checks + warm-ups) per second of simulation wall time, "
+                  "median chunk"),
         _rec("flight_hours_per_wall_s", cfg.aircraft * cfg.flights * s.flight.mean_duration_h / t["simulate_s"], "h/s",
              devices=dev),
     ]

@@ -357,8 +357,8 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
     - ``write``: write ``dataset.h5`` at the end (when ``out_dir`` is given).
     - ``faults0``: initial `FaultState` ``(A, 2)`` (seeded faults); default healthy (zeros).
 
-    **Returns:** `CampaignResult`; ``timings`` holds ``compile_s``, ``simulate_s``, ``checkpoint_s``,
-    ``dataset_s`` and ``write_s``.
+    **Returns:** `CampaignResult`; ``timings`` holds ``compile_s``, ``simulate_s`` (and the wall time
+    of each chunk, ``chunk_wall_s``), ``checkpoint_s``, ``dataset_s`` and ``write_s`` [s].
     """
     from tqdm.auto import tqdm
 
@@ -376,7 +376,8 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
     results = _results_like(cfg, compiled)
     done = 0
     ckpt = None if out_dir is None else Path(out_dir) / "checkpoints"
-    timings = dict(compile_s=timings_compile, simulate_s=0.0, checkpoint_s=0.0, dataset_s=0.0, write_s=0.0)
+    timings = dict(compile_s=timings_compile, simulate_s=0.0, checkpoint_s=0.0, dataset_s=0.0, write_s=0.0,
+                   chunk_wall_s=[])
     if ckpt is not None:
         ckpt.mkdir(parents=True, exist_ok=True)
         meta = ckpt.parent / "campaign.json"
@@ -400,7 +401,8 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
         t0 = time.perf_counter()
         state, per = compiled(fleet, state)
         per = jax.tree.map(np.asarray, per)
-        timings["simulate_s"] += time.perf_counter() - t0
+        timings["chunk_wall_s"].append(time.perf_counter() - t0)
+        timings["simulate_s"] += timings["chunk_wall_s"][-1]
         sl = slice(done, done + cfg.chunk)
         results = _store(results, per, sl)
         done += cfg.chunk
