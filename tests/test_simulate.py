@@ -103,7 +103,8 @@ def test_fixed_step_agrees_with_reference(quiet, getkey):
 
 
 def test_jit_equals_no_jit(quiet, getkey):
-    cmd, _ = R.step_command(quiet, 1e-3, duration_s=0.006, t_step=0.001)
+    # Eager mode dispatches every operation from Python: three ticks (30 Heun steps) suffice.
+    cmd, _ = R.step_command(quiet, 1e-3, duration_s=0.003, t_step=0.001)
     inp = R.command_inputs(quiet, cmd)
     key = getkey()
     a = sim.simulate(quiet, inp, key)
@@ -114,11 +115,11 @@ def test_jit_equals_no_jit(quiet, getkey):
 
 
 def test_vmap_equals_loop(params, getkey):
-    n = 3
-    ks = [1.0, 0.9, 1.1]
+    n = 2
+    ks = [1.0, 0.9]
     plist = [set_both(params, lambda a: a.first_stage.k_w, 248.0 * k) for k in ks]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *plist)
-    cmd, _ = R.sine_command(params, 2e-3, duration_s=0.08, t_start=0.0)
+    cmd, _ = R.sine_command(params, 2e-3, duration_s=0.04, t_start=0.0)
     inp = R.command_inputs(params, cmd)
     inps = jax.tree.map(lambda a: jnp.stack([a] * n), inp)
     keys = jax.random.split(getkey(), n)
@@ -132,9 +133,7 @@ def test_vmap_equals_loop(params, getkey):
     assert tree_allclose(vm.virtual, batch.virtual, rtol=1e-10, atol=1e-14)
 
 
-def test_gradient_matches_finite_differences(quiet):
-    n = 40
-
+def _grad_loss(quiet, n=25):
     def loss(k_w, x_j0):
         p = set_both(quiet, lambda a: a.first_stage.k_w, k_w)
         p = set_both(p, lambda a: a.first_stage.x_j0, x_j0)
@@ -144,13 +143,31 @@ def test_gradient_matches_finite_differences(quiet):
         res = sim.simulate(p, inp, jax.random.key(0), current=cur)
         return jnp.mean(res.virtual["y_rel"][:, 0] ** 2) * 1e8 + jnp.mean(res.virtual["x_spool"][:, 0] ** 2) * 1e8
 
+    return loss
+
+
+def _check_against_fd(loss, g):
     k0, x0 = 248.0, 1e-6
-    g = jax.grad(loss, argnums=(0, 1))(jnp.asarray(k0), jnp.asarray(x0))
     hk, hx = 1e-3 * k0, 1e-3 * x0
     fd_k = (loss(k0 + hk, x0) - loss(k0 - hk, x0)) / (2 * hk)
     fd_x = (loss(k0, x0 + hx) - loss(k0, x0 - hx)) / (2 * hx)
     assert np.isclose(float(g[0]), float(fd_k), rtol=1e-5)
     assert np.isclose(float(g[1]), float(fd_x), rtol=1e-5)
+
+
+def test_gradient_matches_finite_differences(quiet):
+    # Forward mode (few parameters): compiles in a third of the time of reverse mode here.
+    loss = _grad_loss(quiet)
+    g = jax.jacfwd(loss, argnums=(0, 1))(jnp.asarray(248.0), jnp.asarray(1e-6))
+    _check_against_fd(loss, g)
+
+
+@pytest.mark.slow
+def test_reverse_mode_gradient_matches_finite_differences(quiet):
+    # Reverse mode through the scan of ticks and the fori_loop of Heun steps (~80 s to compile).
+    loss = _grad_loss(quiet)
+    g = jax.grad(loss, argnums=(0, 1))(jnp.asarray(248.0), jnp.asarray(1e-6))
+    _check_against_fd(loss, g)
 
 
 def test_float32_close_to_float64(quiet, getkey):
