@@ -35,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reference", default=None,
-                   help="calibration.json of a reference unit of known parameters: corrects for the model discrepancy")
+                   help="comma-separated calibration.json files of reference units of known parameters: "
+                        "correct for the model discrepancy")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true")
     return p
@@ -45,9 +46,10 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
               chains=4, warmup=400, samples=500, seed=0, figures=True, reference=None, progress=print) -> dict:
     """Run the whole calibration of one rig file and write the outputs; returns the JSON report.
 
-    ``reference``: a ``calibration.json`` of a reference unit with known parameters (its rig
-    file had a truth file); its estimation error is the model discrepancy that corrects this
-    unit's estimate and widens its intervals (`ehsa_jax.calibration.apply_discrepancy`).
+    ``reference``: ``calibration.json`` file(s) (a list or a comma-separated string) of reference
+    units with known parameters (their rig files had truth files); their estimation errors are
+    the model discrepancy that corrects this unit's estimate and widens its intervals
+    (`_load_reference`, `ehsa_jax.calibration.apply_discrepancy`).
     """
     import jax
     import jax.numpy as jnp
@@ -148,23 +150,43 @@ def _error_scale(space, k, value):
     return abs(float(value))
 
 
-def _load_reference(path, space):
-    """Model discrepancy ``{name: (b, u)}`` from a reference unit's ``calibration.json``."""
+def _load_reference(paths, space):
+    """Model discrepancy ``{name: (b, s)}`` from reference units' ``calibration.json`` files.
+
+    One reference: b its error, s = sqrt(b² + u²) (u its posterior sd). K > 1 references: b the
+    mean error, s the prediction spread of a new unit's error, sqrt((var_k + mean u²)(1 + 1/K))
+    scaled by t_{0.975, K-1} / 1.96 (few references give a poor estimate of the spread).
+    All in the bijector scale (log for log parameters).
+    """
+    from scipy.stats import t as student_t
+
     from . import calibration as C
 
-    try:
-        rep = json.loads(Path(path).read_text())
-        per = rep["params"]
-    except (OSError, ValueError, KeyError) as err:
-        raise ValueError(f"reference {path}: not a calibration.json ({err})") from None
+    if isinstance(paths, (str, Path)):
+        paths = [p for p in str(paths).split(",") if p]
+    errs: dict[str, list[tuple[float, float]]] = {}
+    for path in paths:
+        try:
+            per = json.loads(Path(path).read_text())["params"]
+        except (OSError, ValueError, KeyError) as err:
+            raise ValueError(f"reference {path}: not a calibration.json ({err})") from None
+        for k, n in enumerate(space.names):
+            d = per.get(n)
+            if d is None or "true" not in d:
+                continue
+            s_est = C.theta_to_scale(space, np.full(len(space.names), d["estimate"]))[k]
+            s_true = C.theta_to_scale(space, np.full(len(space.names), d["true"]))[k]
+            errs.setdefault(n, []).append((float(s_est - s_true), float(d.get("posterior_sd_scale", 0.0))))
     disc = {}
-    for k, n in enumerate(space.names):
-        d = per.get(n)
-        if d is None or "true" not in d:
-            continue
-        s_est = C.theta_to_scale(space, np.full(len(space.names), d["estimate"]))[k]
-        s_true = C.theta_to_scale(space, np.full(len(space.names), d["true"]))[k]
-        disc[n] = (float(s_est - s_true), float(d.get("posterior_sd_scale", 0.0)))
+    for n, e in errs.items():
+        b = np.array([x[0] for x in e])
+        u = np.array([x[1] for x in e])
+        if len(e) == 1:
+            disc[n] = (float(b[0]), float(np.hypot(b[0], u[0])))
+        else:
+            k = len(e)
+            spread = np.sqrt((np.var(b, ddof=1) + np.mean(u**2)) * (1 + 1 / k)) * student_t.ppf(0.975, k - 1) / 1.959964
+            disc[n] = (float(b.mean()), float(spread))
     return disc
 
 

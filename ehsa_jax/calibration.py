@@ -859,11 +859,11 @@ def reference_discrepancy(space: Space, estimate, truth: dict[str, float], sampl
 
 
 def apply_discrepancy(space: Space, estimate, samples, disc: dict[str, tuple[float, float]], key):
-    r"""Correct the estimate and posterior samples for a reference discrepancy ``{name: (b, u)}``.
+    r"""Correct the estimate and posterior samples for a discrepancy ``{name: (b, s_b)}``.
 
-    $s' = s - b + \epsilon\,\sqrt{b^2 + u^2}$, ε ~ N(0, 1) per sample: the bias is removed and
-    its size (the reference's bias and its own uncertainty, i.e. what we do not know about how
-    the bias varies between units) is added as a systematic-error variance.
+    $s' = s - b + \epsilon\,s_b$, ε ~ N(0, 1) per sample: the mean model error b of the
+    reference units is removed and the spread s_b of a new unit's error about it is added as a
+    systematic-error variance (`ehsa_jax.calibrate_cli._load_reference` computes both).
 
     **Returns:** ``(estimate', samples')`` in physical units.
     """
@@ -873,7 +873,7 @@ def apply_discrepancy(space: Space, estimate, samples, disc: dict[str, tuple[flo
     eps = np.asarray(jr.normal(key, flat.shape))
     for k, n in enumerate(space.names):
         if n in disc:
-            b, u = disc[n]
-            flat[:, k] = flat[:, k] - b + eps[:, k] * math.hypot(b, u)
+            b, s_b = disc[n]
+            flat[:, k] = flat[:, k] - b + eps[:, k] * s_b
             s_hat[k] = s_hat[k] - b
     return scale_to_theta(space, s_hat), scale_to_theta(space, flat).reshape(shape)

@@ -4,8 +4,8 @@
 
 Each unit under test has the parameters of `ehsa_jax.rig.TOLERANCES` drawn from their bands
 (hidden in its truth file); the rig runs the tests of `ehsa_jax.rig.RIG_TESTS` with the full
-simulator (RK4, noise and converters in the loop, outliers). A reference ("golden") unit of
-known parameters, run on the same rig, measures the model discrepancy first
+simulator (RK4, noise and converters in the loop, outliers). Three reference ("golden") units
+of known parameters, run on the same rig, measure the model discrepancy first
 (`ehsa_jax.calibration.reference_discrepancy`). Each unit is then calibrated
 (`ehsa_jax.calibrate_cli.calibrate`). The summary gives, per parameter: how often the true
 value lies inside the 95 % interval (raw posterior, and corrected for the discrepancy), the
@@ -24,7 +24,7 @@ import numpy as np
 
 
 def run(n_units: int = 10, out_dir: str | Path = "experiments/out/identification", *, quick: bool = False,
-        seed: int = 2026, duration_s: float = 0.6, progress=print) -> dict:
+        seed: int = 2026, duration_s: float = 0.6, n_reference: int = 3, progress=print) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -38,12 +38,14 @@ def run(n_units: int = 10, out_dir: str | Path = "experiments/out/identification
     kw = dict(starts=2, lm_iters=8, chains=4, warmup=300 if not quick else 150, samples=400 if not quick else 150)
     root = jax.random.key(seed)
     t0 = time.time()
-    # Reference unit: drawn like the others, its truth known to the calibrator.
-    ref_rig = out / "reference.npz"
-    RG.generate(jax.random.fold_in(root, 10_000), ref_rig, duration_s=duration_s)
-    progress("reference unit ...")
-    CLI.calibrate(ref_rig, None, out / "reference", figures=False, progress=None, **kw)
-    ref_json = out / "reference" / "calibration.json"
+    # Reference units: drawn like the others, their truth known to the calibrator.
+    ref_json = []
+    for r in range(n_reference):
+        ref_rig = out / f"reference{r}.npz"
+        RG.generate(jax.random.fold_in(root, 10_000 + r), ref_rig, duration_s=duration_s)
+        progress(f"reference unit {r} ...")
+        CLI.calibrate(ref_rig, None, out / f"reference{r}", figures=False, progress=None, seed=1000 + r, **kw)
+        ref_json.append(str(out / f"reference{r}" / "calibration.json"))
     reports = []
     for u in range(n_units):
         t_u = time.time()
@@ -56,7 +58,7 @@ def run(n_units: int = 10, out_dir: str | Path = "experiments/out/identification
         progress(f"unit {u}: loss {rep['initial_loss']:.4g} -> {rep['final_loss']:.4g}, "
                  f"{rep['wall_s']['total']:.1f} s, max R-hat {rep['nuts']['max_rhat']:.3f}, min ESS {rep['nuts']['min_ess']:.0f}")
     names = list(reports[0]["params"])
-    summary = dict(n_units=n_units, duration_s=duration_s, tests=reports[0]["tests"], params={},
+    summary = dict(n_units=n_units, n_reference=n_reference, duration_s=duration_s, tests=reports[0]["tests"], params={},
                    wall_s_total=time.time() - t0)
     for n in names:
         ds = [r["params"][n] for r in reports]
