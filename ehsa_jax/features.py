@@ -10,7 +10,7 @@ segments of the pre-flight check). Moments are *mergeable* (`merge`): windows po
 or a phase, and the chunks of a full-flight simulation pool into the whole flight, exactly as if
 one accumulator had seen all the ticks.
 
-Channels (`CHANNELS`; per actuator, ``*_meas`` as the ECU reads them, the rest virtual):
+Channels (`CHANNELS`; per actuator; the first six as the ECU reads them, the rest virtual):
 ``i`` servo-valve coil current, both lanes summed [A]; ``xv`` spool LVT [m]; ``dp`` ΔP transducer
 [Pa]; ``y`` rod LVDT [m]; ``isol`` solenoid current [A]; ``mode`` mode-valve LVT [m]; virtual:
 ``xjet`` jet deflection [m]; ``ffr`` seal friction force [N]; ``fhyd`` hydraulic force [N];
@@ -28,7 +28,7 @@ the servo-valve mechanical gain [m/A]), ``dp_mean_pa``, ``dp_std_pa``, ``y_mean_
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Sequence
 
 import equinox as eqx
 import jax
@@ -197,8 +197,3 @@ def derive(m: Moments) -> tuple[dict[str, Array], dict[str, Array]]:
         "vrel_rms_m_s": g(rms, "vrel"), "xvt_mean_m": g(mean, "xvt"),
     }
     return measured, virtual
-
-
-def as_numpy(tree: Any):
-    """Host copy of a pytree of arrays (for writing)."""
-    return jax.tree.map(np.asarray, tree)

@@ -46,15 +46,13 @@ def run(args) -> int:
     _set_host_devices(args.host_devices)
     import jax
 
-    from .config import ConfigError
-    from .config import load_toml as _load_toml  # noqa: F401  (fail early on a bad path below)
-
-    doc_dtype = _load_toml(args.config).get("campaign", {}).get("dtype", "float32")
-    if doc_dtype == "float64":
-        jax.config.update("jax_enable_x64", True)
-    from . import fleet
+    from .config import ConfigError, load_toml
 
     try:
+        if load_toml(args.config).get("campaign", {}).get("dtype") == "float64":
+            jax.config.update("jax_enable_x64", True)
+        from . import fleet
+
         cfg, nominal = fleet.load_campaign(args.config)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
