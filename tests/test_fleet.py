@@ -380,3 +380,24 @@ def test_moments_merge_equal_one_pass(getkey):
     same = F.merge(first, empty, contiguous=True)
     np.testing.assert_array_equal(same.mean, first.mean)
     np.testing.assert_array_equal(same.travel, first.travel)
+
+
+@pytest.mark.slow
+def test_full_flight_mode_streams_contiguous_chunks(quick):
+    from ehsa_jax import scenario as S
+    from ehsa_jax.fleet.full_flight import full_flight_moments, pool_phases
+
+    cfg, nominal = quick
+    s = cfg.scenario
+    params = fleet.sample_fleet(jax.random.key(0), nominal, cfg.spreads, 2)
+    flights = jax.vmap(lambda k: S.sample_flight(k, s, cfg.jnp_dtype))(jax.random.split(jax.random.key(1), 2))
+    out = full_flight_moments(params, flights, jax.random.split(jax.random.key(2), 2), 1, s, chunk_s=1.0, max_chunks=3)
+    assert out["moments"].n.shape == (2, 3, 1) and np.all(out["phase"] == 1) and np.all(out["valid"])
+    pooled = pool_phases(out["moments"], out["phase"], out["valid"])
+    np.testing.assert_array_equal(pooled[0].n, 3000.0)
+    meas, _ = F.derive(jax.tree.map(jnp.asarray, pooled[0]))
+    isol = np.asarray(meas["isol_mean_a"])[:, 0]
+    assert np.all(isol[:, 1] > 0.5) and np.all(np.abs(isol[:, 0]) < 0.05)  # flight 1: actuator 2 active
+    # pooled travel includes the seams between chunks
+    seams = np.abs(out["moments"].y_first[:, 1:, 0] - out["moments"].y_last[:, :-1, 0]).sum(1)
+    np.testing.assert_allclose(pooled[0].travel[:, 0], out["moments"].travel[:, :, 0].sum(1) + seams, rtol=1e-5)

@@ -47,3 +47,5 @@ from .state import apply_faults as apply_faults
 from .state import crack_stiffness_loss as crack_stiffness_loss
 from .state import grow_faults as grow_faults
 from .state import init_state as init_state
+from .full_flight import full_flight_moments as full_flight_moments
+from .full_flight import pool_phases as pool_phases

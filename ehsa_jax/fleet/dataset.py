@@ -16,7 +16,8 @@ Blocks (column names in the ``*_var`` arrays):
 - ``X_v``: `ehsa_jax.features.VIRTUAL_FEATURES` (model-only truths).
 - ``T``: the actuator's fault state during the flight (`ehsa_jax.io.T_VARS`).
 - ``Y``: true RUL [flight hours]; **+inf for a healthy actuator** (no fault will bring it to failure;
-  N-CMAPSS-style clipping ``min(RUL, R_max)`` works unchanged). Fault campaigns will fill it.
+  N-CMAPSS-style clipping ``min(RUL, R_max)`` works unchanged); NaN for a faulty actuator until the
+  fault models (later issue) provide the failure criterion that defines its RUL.
 - ``A``: `ehsa_jax.io.A_VARS` + ``active`` (1 if the actuator was the active one in the record) and
   ``lane`` (1 or 2). ``source`` 0 = pre-flight check (``window`` = configuration 0..3), 1 = in-flight
   window (``window`` = 0..K−1); ``time_s``: window start from engine start, check start from pump
