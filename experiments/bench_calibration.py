@@ -2,7 +2,8 @@
 
     python experiments/bench_calibration.py [--quick]
 
-Same loss (`ehsa_jax.calibration.loss`, robust Huber misfit + prior, fixed residual scales),
+Same loss (`ehsa_jax.calibration.loss`, robust Huber misfit + prior, residual scales per group
+fixed from an untimed pilot fit),
 same start (the centre of the tolerance bands), same rig data (one unit of `ehsa_jax.rig`).
 Both run jit-compiled model code; compile time is measured apart (``compile_s``) and not in
 the wall times. ``wall_s``: our time to reach the loss Nelder-Mead ends with, against the
@@ -18,7 +19,7 @@ import time
 from pathlib import Path
 
 
-def run(quick: bool = False) -> list[dict]:
+def run(quick: bool = False, adjoint: bool = True) -> list[dict]:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -45,6 +46,12 @@ def run(quick: bool = False) -> list[dict]:
     rig = RG.simulate_rig(unit, k_rig, duration_s=duration, tests=tests)
     prob = C.make_problem(rig, names)
     z0 = np.zeros(len(names))
+    # The loss both optimisers minimise: residual scales per (test, actuator, channel) fixed from
+    # a short pilot fit (untimed), as `fit` does between its passes; then both start from z0.
+    t = time.time()
+    pilot = C.fit(prob, z0=z0[None], lm_iters=4, rescale_groups=False)
+    compile_pilot = time.time() - t  # compiles the LM step (and runs 4 iterations)
+    prob = C.rescale(prob, pilot.z)
 
     f_jit = jax.jit(lambda z: C.loss(prob, z))
     t = time.time()
@@ -65,9 +72,7 @@ def run(quick: bool = False) -> list[dict]:
     nm_loss = float(nm.fun)
 
     # Ours: Levenberg-Marquardt, one start, same loss (no group rescaling), compile excluded.
-    t = time.time()
-    C.fit(prob, z0=z0[None], lm_iters=1, rescale_groups=False)
-    compile_lm = time.time() - t
+    compile_lm = compile_pilot
     stamps = []
     t0 = time.time()
     res = C.fit(prob, z0=z0[None], lm_iters=20, tol=1e-10, rescale_groups=False,
@@ -80,8 +85,9 @@ def run(quick: bool = False) -> list[dict]:
     zj = jnp.asarray(z0)
     jac_f = jax.jit(jax.jacfwd(lambda z: C.residuals(prob, z)))
     grad_r = jax.jit(jax.grad(lambda z: C.loss(prob, z, checkpoint=True)))
-    timings = {}
-    for name, fn in (("jacfwd", jac_f), ("grad_rev", grad_r), ("loss", f_jit)):
+    timings = dict(jacfwd=float("nan"), grad_rev=float("nan"), loss=float("nan"), jacfwd_compile=float("nan"),
+                   grad_rev_compile=float("nan"))
+    for name, fn in (("jacfwd", jac_f), ("grad_rev", grad_r), ("loss", f_jit)) if adjoint else ():
         t = time.time()
         jax.block_until_ready(fn(zj))
         timings[name + "_compile"] = time.time() - t
@@ -99,7 +105,7 @@ def run(quick: bool = False) -> list[dict]:
         dict(base, metric="final_loss", value=res.loss, unit="-", baseline="scipy_nelder_mead", baseline_value=nm_loss,
              ratio=nm_loss / res.loss),
         dict(base, metric="compile_s", value=compile_lm, unit="s", baseline="scipy_nelder_mead",
-             baseline_value=compile_nm, note="LM step (jacfwd) vs loss alone"),
+             baseline_value=compile_nm, note="ours: pilot fit (LM step compile + 4 iterations); NM: loss alone"),
         dict(base, metric="jacobian_s", value=timings["jacfwd"], unit="s", baseline="reverse_mode_grad_checkpointed",
              baseline_value=timings["grad_rev"], ratio=timings["grad_rev"] / timings["jacfwd"],
              note=f"forward-mode Jacobian of {prob.n_residuals} residuals x {len(names)} params vs one reverse "
@@ -114,8 +120,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--out", default=None, help="also write the records to this JSON file")
+    p.add_argument("--no-adjoint", action="store_true", help="skip the forward-vs-reverse gradient timing")
     a = p.parse_args(argv)
-    recs = run(a.quick)
+    recs = run(a.quick, adjoint=not a.no_adjoint)
     for r in recs:
         print(json.dumps(r))
     if a.out:
