@@ -27,3 +27,5 @@ from .prognosis import SIRParticleFilter as SIRParticleFilter
 from .prognosis import predict_rul as predict_rul
 from .prognosis import run_filter as run_filter
 from .prognosis import run_filter_batch as run_filter_batch
+from . import fleet as fleet
+from . import scenario as scenario
