@@ -24,6 +24,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -177,8 +178,6 @@ def parse_pair(doc: dict[str, Any], *, where: str = "", p_supply: float = 35e6, 
 
 
 def _tree_stack(trees, stack):
-    import jax
-
     return jax.tree.map(stack, *trees)
 
 

@@ -237,11 +237,6 @@ def sine_metrics(t, y, x_cmd, freq, t_start):
     return abs(h), float(np.degrees(np.angle(h)))
 
 
-def run_pair(params: PairParams, inputs: PairInputs, key, *, current=None, solver: str = sim.SOLVER, dt: float = sim.DT):
-    """One pair simulation (thin wrapper kept here so that rig tests share one call pattern)."""
-    return sim.simulate(params, inputs, key, current=current, solver=solver, dt=dt)
-
-
 def surface_modes(params: PairParams, *, cond: Conditions = Conditions(), active: int = 0):
     r"""Oscillatory modes of the plant linearised at rest, with the surface's share of each.
 

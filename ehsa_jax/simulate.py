@@ -25,7 +25,7 @@ Failures are data: a non-finite state freezes that system at its last finite sta
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable
 
 import math
 
@@ -178,7 +178,7 @@ def _integrate(f, y, params, drive, dt: float, n_sub: int, solver: str):
     raise ValueError(f"unknown solver {solver!r}; allowed: {SOLVERS}")
 
 
-def _params_axis(params: PairParams, batch: int):
+def _params_axis(params: PairParams):
     """0 for params batched over the leading axis (leaf surface.inertia of shape (B,)), else None."""
     return 0 if params.surface.inertia.ndim == 1 else None
 
@@ -188,7 +188,7 @@ def _run(params: PairParams, inputs: PairInputs, keys, y0, ctrl0, current, *, dt
          save_state: bool, record: bool, acc: Accumulator | None):
     """Core engine: batch of B systems, batch-last state. inputs and keys carry a leading B axis."""
     batch = keys.shape[0]
-    p_axis = _params_axis(params, batch)
+    p_axis = _params_axis(params)
     n_sub = n_substeps(params, dt)
     dt = step_size(params, dt)
     f = _field
@@ -303,7 +303,7 @@ def simulate_batch(
     _check_inputs(inputs, dtype)
     batch = keys.shape[0]
     if y0 is None:
-        p_axis = _params_axis(params, batch)
+        p_axis = _params_axis(params)
         first = jax.tree.map(lambda a: a[:, 0], inputs)
         drive0 = jax.vmap(drive_at, in_axes=(p_axis, 0, None))(params, first, jnp.zeros((2,), dtype))
         y0 = jax.vmap(pair.rest_state, in_axes=(p_axis, 0))(params, drive0)

@@ -11,7 +11,6 @@ import math
 import time
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,13 +25,6 @@ RATED = 8.0e-3  # A, rated servo current (PHYSICS.md §0)
 def _check(value, lo, hi, note=""):
     ok = bool(np.isfinite(value) and lo <= value <= hi)
     return {"value": float(value), "target": [lo, hi], "pass": ok, "note": note}
-
-
-def _noise_free(params: PairParams) -> PairParams:
-    se = params.sensors
-    zero = jnp.zeros_like(se.lvdt_noise)
-    names = ("lvdt_noise", "lvt_noise", "dp_noise", "current_noise", "voltage_noise", "sol_current_noise", "mode_lvt_noise")
-    return eqx.tree_at(lambda p: [getattr(p.sensors, n) for n in names], params, [zero] * len(names))
 
 
 def flow_gain(params: PairParams, n: int = 41):
@@ -58,8 +50,6 @@ def pressure_gain(params: PairParams, n: int = 81, span: float = 0.05):
     xv, _ = R.valve_static(params, cur)
     p1, p2 = R.blocked_pressures(params, xv)
     dp = np.asarray(p1 - p2) / R.P_S * 100.0
-    lo = R.crossing(cur, -dp, 40.0)  # where dp rises above -40 %
-    hi = R.crossing(cur, dp, -1e9)  # placeholder, replaced below
     up = np.nonzero(dp >= 40.0)[0]
     dn = np.nonzero(dp <= -40.0)[0]
     if len(up) and len(dn):
@@ -85,8 +75,8 @@ def valve_frequency(params: PairParams, n: int = 30):
     return out
 
 
-def closed_loop(params: PairParams, key, *, solver: str = sim.SOLVER):
-    """Steps (1 mm, 20 mm) and 2 Hz sines (2 mm, 30 mm) in closed loop, in one batch."""
+def closed_loop(params: PairParams, key, *, solver: str = sim.SOLVER, dt: float = sim.DT):
+    """Steps (1 mm, 20 mm) and 2 Hz sines (2 mm, 30 mm) in closed loop, in one batch (``dt``: maximum step [s])."""
     specs = [("step_small", "step", 1.0e-3), ("step_large", "step", 20.0e-3),
              ("sine_small", "sine", 2.0e-3), ("sine_large", "sine", 30.0e-3)]
     cmds = []
@@ -96,7 +86,7 @@ def closed_loop(params: PairParams, key, *, solver: str = sim.SOLVER):
     inputs = [R.command_inputs(params, c) for c in cmds]
     batch = jax.tree.map(lambda *a: jnp.stack(a), *inputs)
     keys = jax.random.split(key, len(specs))
-    res = sim.simulate_batch(params, batch, keys, solver=solver)
+    res = sim.simulate_batch(params, batch, keys, solver=solver, dt=dt)
     out = {}
     for k, (name, kind, amp) in enumerate(specs):
         y = np.asarray(res.virtual["y_rel"][k, :, 0])

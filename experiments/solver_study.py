@@ -22,7 +22,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
@@ -61,7 +60,7 @@ def main(quick: bool = False):
     traces = {}
     for solver, dt in cases:
         try:
-            res = V.closed_loop(params, key, solver=solver) if dt == sim.DT else _closed_loop_dt(params, key, solver, dt)
+            res = V.closed_loop(params, key, solver=solver, dt=dt)
         except ValueError as err:
             rows.append(dict(solver=solver, dt_s=dt, error=str(err)))
             continue
@@ -95,25 +94,6 @@ def main(quick: bool = False):
         else:
             print(f"{r['solver']:<14}{r['dt_s']:>9.0e}{100 * r['fixed_step_error_rel']:>13.4f}{r['rtf_b1_float64']:>12.1f}")
     return rows
-
-
-def _closed_loop_dt(params, key, solver, dt):
-    """`validate.closed_loop` at another step (the engine takes ``dt`` directly)."""
-    from ehsa_jax import responses as R
-
-    specs = [("step_small", "step", 1.0e-3), ("step_large", "step", 20.0e-3),
-             ("sine_small", "sine", 2.0e-3), ("sine_large", "sine", 30.0e-3)]
-    out = {}
-    cmds = []
-    for _, kind, amp in specs:
-        c, t = (R.step_command(params, amp, duration_s=1.5) if kind == "step" else R.sine_command(params, amp, duration_s=1.5))
-        cmds.append(c)
-    batch = jax.tree.map(lambda *a: jnp.stack(a), *[R.command_inputs(params, c) for c in cmds])
-    res = sim.simulate_batch(params, batch, jax.random.split(key, len(specs)), solver=solver, dt=dt)
-    for k, (name, kind, amp) in enumerate(specs):
-        out[name] = dict(t=np.asarray(t), cmd=np.asarray(cmds[k]), y=np.asarray(res.virtual["y_rel"][k, :, 0]), amp=amp,
-                         kind=kind, failed=bool(res.failed[k]))
-    return out
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..params import FluidParams, HydraulicsParams, MeteringParams, ModeValveParams, SolenoidParams
-from .smooth import dead_zone, ramp, smooth_abs, smoothstep01, ssqrt
+from .smooth import dead_zone, ramp, smoothstep01, ssqrt
 
 # ------------------------------------------------------------------------------------------
 # Fluid
@@ -56,22 +56,6 @@ def bulk_modulus(fl: FluidParams, p, temp):
 # Orifices
 
 
-def transition_pressure(rho, nu, cd, opening, re_tr):
-    r"""Laminar-turbulent transition pressure of a slot Δp_tr = (ρ/2)(Re_tr ν / (C_d D_h))², D_h = 2·opening [Pa]."""
-    d_h = 2.0 * opening
-    return 0.5 * rho * (re_tr * nu / (cd * d_h)) ** 2
-
-
-def orifice_flow(cd, area, rho, dp, dp_tr):
-    r"""Orifice flow Q = C_d A sqrt(2/ρ) ssqrt(Δp) [m³/s]."""
-    return cd * area * jnp.sqrt(2.0 / rho) * ssqrt(dp, dp_tr)
-
-
-def series_area(a1, a2):
-    r"""Equivalent area of two turbulent orifices in series A1 A2 / sqrt(A1² + A2²) [m²]."""
-    return a1 * a2 / jnp.sqrt(a1 * a1 + a2 * a2)
-
-
 def edge_openings(mt: MeteringParams, x_v):
     r"""Effective openings of the edges PA, AT, PB, BT [m].
 
@@ -93,6 +77,9 @@ def edge_openings(mt: MeteringParams, x_v):
 def metering_flows(mt: MeteringParams, hy: HydraulicsParams, x_v, p1, p2, p_s, p_r, mode_area, rho, nu):
     r"""Flows from the servo-valve into chambers 1 and 2 through the mode valve [m³/s].
 
+    Each edge: Q = C_d A_eff sqrt(2/ρ) ssqrt(Δp, Δp_tr), A_eff = A_edge A_path / sqrt(A_edge² + A_path²)
+    (edge in series with passage and mode-valve port, 1/A_path² = 1/A_passage² + 1/A_mode²) and
+    Δp_tr = (ρ/2)(Re_tr ν / (C_d D_h))² with D_h = 2 × opening.
     Q1 = Q_PA − Q_AT, Q2 = Q_PB − Q_BT, each edge in series with the passage and the mode-valve
     port of its chamber (``mode_area`` [m²], zero in standby: ports blocked).
 
@@ -219,7 +206,3 @@ def solenoid_voltage(sv: SolenoidParams, energized):
     r"""Voltage applied to the solenoid coil U·on [V]."""
     return sv.voltage * energized
 
-
-def smooth_abs_dp(p1, p2):
-    r"""|p1 − p2| smoothed with a 10 kPa width [Pa]."""
-    return smooth_abs(p1 - p2, 1e4)

@@ -60,11 +60,6 @@ def smoothstep01(u):
     return u * u * (3.0 - 2.0 * u)
 
 
-def one_sided_stop(x, limit, stiffness, eps):
-    r"""Force of a stop that pushes back when x exceeds ``limit``: −k ⟨x − limit⟩ [N or N m]."""
-    return -stiffness * ramp(x - limit, eps)
-
-
 # Abramowitz & Stegun 4.4.46: acos(x) = sqrt(1 - x) (a0 + a1 x + ... + a7 x^7) + eps, 0 <= x <= 1,
 # |eps| <= 2e-8 rad.
 _ACOS_COEFFS = (1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046,
