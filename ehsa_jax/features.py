@@ -12,7 +12,10 @@ one accumulator had seen all the ticks.
 
 Channels (`CHANNELS`; per actuator; the first six as the ECU reads them, the rest virtual):
 ``i`` servo-valve coil current, both lanes summed [A]; ``xv`` spool LVT [m]; ``dp`` ΔP transducer
-[Pa]; ``y`` rod LVDT [m]; ``isol`` solenoid current [A]; ``mode`` mode-valve LVT [m]; virtual:
+[Pa]; ``y`` rod LVDT [m]; ``isol`` solenoid current [A]; ``mode`` mode-valve LVT [m]; ``yd`` the
+actuator's LVDT minus the other actuator's [m] (both rods drive one surface, so a worn rod end shows as
+a lag between them that flips sign at each reversal, docs/model.md §3.4); ``yda`` its magnitude |yd| [m];
+``err`` tracking error, command minus the actuator's own LVDT [m]; virtual:
 ``xjet`` jet deflection [m]; ``ffr`` seal friction force [N]; ``fhyd`` hydraulic force [N];
 ``p1``, ``p2`` chamber pressures [Pa]; ``vrel`` rod velocity relative to the body [m/s];
 ``xvt`` true spool position [m].
@@ -21,7 +24,8 @@ Derived features (`derive`), per segment and actuator; the names carry the unit 
 N-CMAPSS 20-character limit. Measured (``X_s``): ``i_mean_a``, ``i_std_a``, ``xv_mean_m``,
 ``xv_std_m``, ``gain_m_a`` (regression slope of spool position on current, cov(x_v, i)/var(i):
 the servo-valve mechanical gain [m/A]), ``dp_mean_pa``, ``dp_std_pa``, ``y_mean_m``, ``y_std_m``,
-``travel_m`` (Σ|Δy| of the measured rod position), ``isol_mean_a``, ``mode_mean_m``. Virtual
+``travel_m`` (Σ|Δy| of the measured rod position), ``isol_mean_a``, ``mode_mean_m``, ``yd_mean_m``,
+``yd_std_m``, ``yd_abs_m`` (mean |LVDT_own − LVDT_other|), ``err_mean_m``, ``err_rms_m``. Virtual
 (``X_v``): ``xjet_mean_m``, ``ffr_rms_n``, ``fhyd_mean_n``, ``fhyd_std_n``, ``p1_mean_pa``,
 ``p2_mean_pa``, ``vrel_rms_m_s``, ``xvt_mean_m``.
 """
@@ -36,13 +40,19 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-CHANNELS: tuple[str, ...] = ("i", "xv", "dp", "y", "isol", "mode", "xjet", "ffr", "fhyd", "p1", "p2", "vrel", "xvt")
+CHANNELS: tuple[str, ...] = (
+    "i", "xv", "dp", "y", "isol", "mode", "yd", "yda", "err", "xjet", "ffr", "fhyd", "p1", "p2", "vrel", "xvt",
+)
 _C = {c: k for k, c in enumerate(CHANNELS)}
 
 MEASURED_FEATURES: tuple[str, ...] = (
     "i_mean_a", "i_std_a", "xv_mean_m", "xv_std_m", "gain_m_a", "dp_mean_pa", "dp_std_pa", "y_mean_m", "y_std_m",
-    "travel_m", "isol_mean_a", "mode_mean_m",
+    "travel_m", "isol_mean_a", "mode_mean_m", "yd_mean_m", "yd_std_m", "yd_abs_m", "err_mean_m", "err_rms_m",
 )
+CHECK_FEATURES: tuple[str, ...] = ("nb_i_a", "sine_gain_m_a", "yd_step_abs_m", "yd_ramp_abs_m")
+"""Indicators of one segment of a pre-flight check (over the whole record for a window): null bias
+(mean current of the two settle segments), mechanical gain over the 2 Hz sine, mean LVDT difference
+|yd| over the steps and over the ramp (`ehsa_jax.fleet.campaign.check_segments`)."""
 VIRTUAL_FEATURES: tuple[str, ...] = (
     "xjet_mean_m", "ffr_rms_n", "fhyd_mean_n", "fhyd_std_n", "p1_mean_pa", "p2_mean_pa", "vrel_rms_m_s", "xvt_mean_m",
 )
@@ -82,9 +92,11 @@ def zeros(n_segments: int, dtype) -> Moments:
 def channels(rec: dict) -> Float[Array, "C 2"]:
     """The `CHANNELS` of one tick record of `simulate_batch` (one system), ``(C, 2)``."""
     s, v = rec["signals"], rec["virtual"]
+    y = s["lvdt"]
+    yd = y - y[::-1]
     return jnp.stack([
-        jnp.sum(s["coil_current"], axis=-1), s["spool_lvt"], s["dp"], s["lvdt"], s["solenoid_current"], s["mode_lvt"],
-        v["x_jet"], v["f_friction"], v["f_hyd"], v["p1"], v["p2"], v["v_rel"], v["x_spool"],
+        jnp.sum(s["coil_current"], axis=-1), s["spool_lvt"], s["dp"], y, s["solenoid_current"], s["mode_lvt"],
+        yd, jnp.abs(yd), s["x_cmd"] - y, v["x_jet"], v["f_friction"], v["f_hyd"], v["p1"], v["p2"], v["v_rel"], v["x_spool"],
     ])
 
 
@@ -190,6 +202,8 @@ def derive(m: Moments) -> tuple[dict[str, Array], dict[str, Array]]:
         "i_mean_a": g(mean, "i"), "i_std_a": g(std, "i"), "xv_mean_m": g(mean, "xv"), "xv_std_m": g(std, "xv"),
         "gain_m_a": gain, "dp_mean_pa": g(mean, "dp"), "dp_std_pa": g(std, "dp"), "y_mean_m": g(mean, "y"),
         "y_std_m": g(std, "y"), "travel_m": m.travel, "isol_mean_a": g(mean, "isol"), "mode_mean_m": g(mean, "mode"),
+        "yd_mean_m": g(mean, "yd"), "yd_std_m": g(std, "yd"), "yd_abs_m": g(mean, "yda"), "err_mean_m": g(mean, "err"),
+        "err_rms_m": g(rms, "err"),
     }
     virtual = {
         "xjet_mean_m": g(mean, "xjet"), "ffr_rms_n": g(rms, "ffr"), "fhyd_mean_n": g(mean, "fhyd"),

@@ -472,7 +472,7 @@ def _fake_records(key, n, dtype):
     y = jnp.cumsum(1e-4 * jax.random.normal(ks[2], (n, 2), dtype), axis=0)
     other = jax.random.normal(ks[3], (n, 2), dtype)
     sig = dict(coil_current=jnp.stack([i, jnp.zeros_like(i)], -1), spool_lvt=xv, dp=other * 1e5, lvdt=y,
-               solenoid_current=other, mode_lvt=other)
+               solenoid_current=other, mode_lvt=other, x_cmd=y[:, 0] + 1e-4 * other[:, 0])
     vir = dict(x_jet=other, f_friction=other, f_hyd=other, p1=other, p2=other, v_rel=other, x_spool=xv)
     return dict(signals=sig, virtual=vir, i_cmd=i), i, xv, y
 
@@ -498,6 +498,14 @@ def test_moments_merge_equal_one_pass(getkey):
     slope = jnp.sum(di * dx, 0) / jnp.sum(di**2, 0)
     np.testing.assert_allclose(meas["gain_m_a"][0], slope, rtol=1e-10)
     np.testing.assert_allclose(meas["travel_m"][0], jnp.sum(jnp.abs(jnp.diff(y, axis=0)), 0), rtol=1e-10)
+    # the LVDT difference is own minus other (antisymmetric), its magnitude and the tracking error
+    yd = y[:, 0] - y[:, 1]
+    np.testing.assert_allclose(meas["yd_mean_m"][0], jnp.stack([yd.mean(), -yd.mean()]), rtol=1e-10)
+    np.testing.assert_allclose(meas["yd_abs_m"][0], jnp.full((2,), jnp.mean(jnp.abs(yd))), rtol=1e-10)
+    np.testing.assert_allclose(meas["yd_std_m"][0], jnp.full((2,), jnp.std(yd)), rtol=1e-10)
+    err = rec["signals"]["x_cmd"][:, None] - y
+    np.testing.assert_allclose(meas["err_rms_m"][0], jnp.sqrt(jnp.mean(err**2, 0)), rtol=1e-10)
+    np.testing.assert_allclose(meas["err_mean_m"][0], jnp.mean(err, 0), rtol=1e-10)
     # a warm-up outside the segment is skipped; a masked piece contributes nothing
     i3, u3 = F.moments_accumulator(((50, n),), dtype)
     late = jax.lax.scan(lambda a, r: (u3(a, r), None), i3, rec)[0]

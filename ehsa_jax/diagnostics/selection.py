@@ -400,7 +400,7 @@ def rank_features(
 # --------------------------------------------------------------------------------------------------
 # what the PHM system may see
 
-X_S_MEASURED: tuple[str, ...] = _F.MEASURED_FEATURES + ("nb_i_a", "sine_gain_m_a")
+X_S_MEASURED: tuple[str, ...] = _F.MEASURED_FEATURES + _F.CHECK_FEATURES
 """The ``X_s`` block (docs/dataset.md §2.2): features of the sensors and ECU signals of the paper §4, §9."""
 
 MEASURABLE: dict[str, str] = {

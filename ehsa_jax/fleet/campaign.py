@@ -188,16 +188,20 @@ def gust_exceedances(f_dist_n, level_n: float):
 
 
 def check_segments(settings: S.ScenarioSettings, n_warm: int) -> tuple[tuple[int, int], ...]:
-    """Tick segments of a pre-flight check record: whole sequence, first settle, last settle, sine."""
+    """Tick segments of a pre-flight check record: 0 the whole sequence, 1 the first settle, 2 the last
+    settle, 3 the sine, 4 the steps and their returns, 5 the ramp."""
     ps = settings.preflight
-    segs = {name: (t0, t1) for name, t0, t1 in preflight_segments(ps)}
+    names = preflight_segments(ps)
+    segs = {name: (t0, t1) for name, t0, t1 in names}
     n = round(segs["settle_end"][1] * ps.rate_hz)
+    steps = [(t0, t1) for name, t0, t1 in names if name.startswith(("step_", "return_"))]
 
     def tick(t):
         return n_warm + round(t * ps.rate_hz)
 
     return ((n_warm, n_warm + n), (tick(segs["settle"][0]), tick(segs["settle"][1])),
-            (tick(segs["settle_end"][0]), tick(segs["settle_end"][1])), (tick(segs["sine"][0]), tick(segs["sine"][1])))
+            (tick(segs["settle_end"][0]), tick(segs["settle_end"][1])), (tick(segs["sine"][0]), tick(segs["sine"][1])),
+            (tick(steps[0][0]), tick(steps[-1][1])), (tick(segs["ramp"][0]), tick(segs["ramp"][1])))
 
 
 def window_segments(settings: S.ScenarioSettings, n_warm: int) -> tuple[tuple[int, int], ...]:

@@ -10,9 +10,11 @@ actuator, accumulated inside the simulation loop (`ehsa_jax.features`). The pape
 Blocks (column names in the ``*_var`` arrays):
 - ``W``: `ehsa_jax.io.W_VARS` — windows: trajectory at the window centre, inputs averaged over the
   window; checks: on ground, wind as airspeed, ``phase`` = 5.
-- ``X_s``: `ehsa_jax.features.MEASURED_FEATURES` over the whole record, then ``nb_i_a`` (null bias:
-  mean current in the two settle segments of a check, over the whole window for a window) and
-  ``sine_gain_m_a`` (mechanical gain over the 2 Hz sine of a check, over the whole window for a window).
+- ``X_s``: `ehsa_jax.features.MEASURED_FEATURES` over the whole record, then
+  `ehsa_jax.features.CHECK_FEATURES`: ``nb_i_a`` (null bias: mean current in the two settle segments
+  of a check), ``sine_gain_m_a`` (mechanical gain over the 2 Hz sine of a check), ``yd_step_abs_m`` and
+  ``yd_ramp_abs_m`` (mean |LVDT_own − LVDT_other| over the steps and over the ramp of a check); for a
+  window each is taken over the whole window.
 - ``X_v``: `ehsa_jax.features.VIRTUAL_FEATURES` (model-only truths).
 - ``T``: the actuator's fault state during the flight (`ehsa_jax.io.T_VARS`), then each size in %
   of its critical size (``<mode>_pct``: ``crack_pct``, ``demag_pct``, ``jet_offset_pct``,
@@ -52,7 +54,7 @@ from .. import features as F
 from .. import io
 from .config import CampaignConfig
 
-X_S_VARS: tuple[str, ...] = F.MEASURED_FEATURES + ("nb_i_a", "sine_gain_m_a")
+X_S_VARS: tuple[str, ...] = F.MEASURED_FEATURES + F.CHECK_FEATURES
 A_VARS: tuple[str, ...] = io.A_VARS + ("active", "lane", "cycle", "Fc", "health", "censored")
 FC_BOUNDS_H: tuple[float, float] = (3.0, 5.0)
 """Upper bounds of flight classes 1 (short) and 2 (medium) [h of air time]; above: 3 (long)."""
@@ -94,15 +96,16 @@ def true_rul(results: dict) -> dict[str, np.ndarray]:
     return dict(fail_flight=fail_flight, end_h=end_h, censored=censored, flight_rul_h=end_h[:, None] - hours0)
 
 
-def _features(moments_np, seg_all, extra_nb, extra_gain):
-    """Rows of features ``(..., 2, n)`` for one record type."""
+def _features(moments_np, seg_all, extras):
+    """Rows of features ``(..., 2, n)`` for one record type; ``extras(meas, moments)``: the
+    `ehsa_jax.features.CHECK_FEATURES` columns, each ``(..., 2)``."""
     import jax
 
     m = jax.tree.map(np.asarray, moments_np)
     meas, virt = F.derive(m)
     meas = {k: np.asarray(v) for k, v in meas.items()}
     virt = {k: np.asarray(v) for k, v in virt.items()}
-    xs = np.stack([meas[k][..., seg_all, :] for k in F.MEASURED_FEATURES] + [extra_nb(meas, m), extra_gain(meas)], -1)
+    xs = np.stack([meas[k][..., seg_all, :] for k in F.MEASURED_FEATURES] + list(extras(meas, m)), -1)
     xv = np.stack([virt[k][..., seg_all, :] for k in F.VIRTUAL_FEATURES], -1)
     return xs, xv  # (..., 2, n)
 
@@ -124,8 +127,14 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
     k = r["t_w"].shape[2]
     dtype = np.float64
     # features: (A, F, R, 2, n)
-    xs_c, xv_c = _features(r["moments_c"], 0, _null_bias_checks, lambda me: me["gain_m_a"][..., 3, :])
-    xs_w, xv_w = _features(r["moments_w"], 0, lambda me, m: me["i_mean_a"][..., 0, :], lambda me: me["gain_m_a"][..., 0, :])
+    def check_extras(me, m):  # segments of `ehsa_jax.fleet.campaign.check_segments`
+        return (_null_bias_checks(me, m), me["gain_m_a"][..., 3, :], me["yd_abs_m"][..., 4, :], me["yd_abs_m"][..., 5, :])
+
+    def window_extras(me, m):
+        return (me["i_mean_a"][..., 0, :], me["gain_m_a"][..., 0, :], me["yd_abs_m"][..., 0, :], me["yd_abs_m"][..., 0, :])
+
+    xs_c, xv_c = _features(r["moments_c"], 0, check_extras)
+    xs_w, xv_w = _features(r["moments_w"], 0, window_extras)
     xs = np.concatenate([xs_c, xs_w], axis=2).astype(dtype)
     xv = np.concatenate([xv_c, xv_w], axis=2).astype(dtype)
     n_r = 4 + k
