@@ -149,7 +149,7 @@ def test_validate_fleet_rig_bench_user_errors(tmp_path, capsys):
     line = _error(capsys, ["fleet", "--config", "no_such_campaign", "--out", tmp_path / "f"])
     assert "no_such_campaign" in line and "paper" in line and "quick" in line
     camp = tmp_path / "camp.toml"
-    camp.write_text((ROOT / "configs" / "quick.toml").read_text().replace("aircraft = 2", "aircraft = 0", 1)
+    camp.write_text((ROOT / "configs" / "quick.toml").read_text().replace("aircraft = 6", "aircraft = 0", 1)
                     .replace('pair = "nominal.toml"', f'pair = "{ROOT / "configs" / "nominal.toml"}"'))
     line = _error(capsys, ["fleet", "--config", camp, "--out", tmp_path / "f"])
     assert "campaign.aircraft = 0" in line
@@ -328,7 +328,7 @@ def test_installed_package_ships_configs_and_benchmarks(tmp_path, editable):
     got = json.loads(out.stdout.strip().splitlines()[-1])
     inside = str(src) if editable else str(venv)
     assert got["file"].startswith(inside) and got["bench"].startswith(inside), got
-    assert (got["aircraft"], got["flights"], got["quick"], got["rate"], got["same"]) == (10, 100, 2, 1000.0, True)
+    assert (got["aircraft"], got["flights"], got["quick"], got["rate"], got["same"]) == (10, 100, 6, 1000.0, True)
 
 
 def test_fmeca_prints_the_ranking(tmp_path, capsys):

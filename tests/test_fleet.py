@@ -1,7 +1,7 @@
 """Fleet campaigns: sampling, configuration errors, determinism, resume, dataset, sharding, and the
 run-to-failure campaigns (masks, variable flight counts, reduced schedule, true RUL, resume).
 
-The healthy campaign tests share one compiled chunk step (configs/quick.toml; the memo of
+The healthy campaign tests share one compiled chunk step (tests/data/small_campaign.toml; the memo of
 `ehsa_jax.fleet.chunk_function` ignores seed, checkpoint and fault-campaign settings); its fault
 campaign (the fault models of `ehsa_jax.faults`) shares it too. The mask/schedule tests use a
 linear wear law defined here, whose failure flights and true RUL are known in closed form; they
@@ -36,6 +36,7 @@ from ehsa_jax.fleet import campaign as CMP
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "configs" / "quick.toml"
+SMALL = ROOT / "tests" / "data" / "small_campaign.toml"  # quick.toml's scenario, 2 aircraft x 4 flights
 PAPER = ROOT / "configs" / "paper.toml"
 
 
@@ -99,7 +100,7 @@ SHARDED_SCRIPT = textwrap.dedent("""
 
 @pytest.fixture(scope="module")
 def quick():
-    return fleet.load_campaign(QUICK)
+    return fleet.load_campaign(SMALL)
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +108,7 @@ def sharded_run(tmp_path_factory):
     """Start the 2-device campaign in a subprocess; the test that needs its result waits for it."""
     out = tmp_path_factory.mktemp("sharded") / "dataset.h5"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-c", SHARDED_SCRIPT, str(QUICK), str(out)], env=env,
+    proc = subprocess.Popen([sys.executable, "-c", SHARDED_SCRIPT, str(SMALL), str(out)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     yield proc, out
     if proc.poll() is None:
@@ -222,7 +223,7 @@ def test_grow_hook_receives_the_flight_usage_and_its_result_is_carried(quick):
 
 
 def _doc():
-    return load_toml(QUICK)
+    return load_toml(SMALL)
 
 
 def _set(doc, path, value):
@@ -273,7 +274,7 @@ def _set(doc, path, value):
 def test_bad_config_values_raise_clear_errors(path, value, match):
     doc = _set(copy.deepcopy(_doc()), path, value)
     with pytest.raises(ConfigError, match=match):
-        fleet.parse_campaign(doc, QUICK.parent)
+        fleet.parse_campaign(doc, SMALL.parent)
 
 
 def test_shipped_configs_are_valid():
@@ -288,9 +289,16 @@ def test_shipped_configs_are_valid():
     assert cfg.scenario.flight.mean_duration_h == 5.0 and cfg.scenario.flight.duration_distribution == "fixed"
     assert cfg.flights * cfg.scenario.flight.mean_duration_h * cfg.aircraft == 5000.0
     assert cfg.scenario.windows.count == 8
-    q, _ = fleet.load_campaign(QUICK)
-    assert q.aircraft * q.flights <= 8
-    assert len(q.faults) == 1 and q.faults[0].max_flights <= 8
+    q, _ = fleet.load_campaign(QUICK)  # every mode, 3 faulty aircraft each, onset after a baseline
+    assert [fc.name for fc in q.faults] == ["crack", "demagnetization", "jet_pipe", "backlash"]
+    for fc in q.faults:
+        (mode,) = [m for m in fc.spec.modes if m.count]
+        assert fc.modes == (mode.name,) and mode.count == 3 and set(mode.aircraft) & set(q.test_aircraft)
+        assert mode.onset_min >= 6 and fc.max_flights <= 40
+    assert q.aircraft <= 8 and q.scenario.flight.mean_duration_h <= 0.5
+    s, _ = fleet.load_campaign(SMALL)
+    assert s.aircraft * s.flights <= 8
+    assert len(s.faults) == 1 and s.faults[0].max_flights <= 8
 
 
 # ----------------------------------------------------------------------------------------------
@@ -416,7 +424,7 @@ def test_cli_writes_dataset_and_checkpoints_and_resumes(runs, tmp_path, capsys, 
 
     out = tmp_path / "cli"
     common = ["--out", str(out), "--no-progress", "--no-compile-cache"]
-    assert main(["fleet", "--config", str(QUICK), *common]) == 0
+    assert main(["fleet", "--config", str(SMALL), *common]) == 0
     text = capsys.readouterr().out
     assert str(out / "dataset.h5") in text and str(out / "checkpoints") in text
     assert io.datasets_equal(io.read_dataset(out / "dataset.h5"), runs["a"].dataset)
@@ -431,7 +439,7 @@ def test_cli_writes_dataset_and_checkpoints_and_resumes(runs, tmp_path, capsys, 
     n = min(demag.attrs["flights"], healthy.attrs["flights"])
     ctrl_f, ctrl_h = (ds.test.A[:, ds.A_var.index("flight")] < n for ds in (demag, healthy))
     np.testing.assert_array_equal(demag.test.X_s[ctrl_f], healthy.test.X_s[ctrl_h])
-    assert main(["fleet", "--config", str(QUICK), "--resume", *common]) == 0
+    assert main(["fleet", "--config", str(SMALL), "--resume", *common]) == 0
     assert main(["fleet", "--config", str(tmp_path / "missing.toml"), *common]) == 2
 
 
@@ -650,3 +658,40 @@ def test_fault_models_from_the_seed(quick):
     other = CMP.fault_models(dataclasses.replace(cfg, seed=cfg.seed + 1), fc, laws)
     assert not all(np.array_equal(u, v) for u, v in zip(jax.tree.leaves(m1), jax.tree.leaves(other)))
     np.testing.assert_array_equal(np.asarray(m1.present).any(axis=(1, 2)), [True, False])  # aircraft 1 only
+
+
+def _usage_phase_failures(cfg, nominal, fc, n_flights):
+    """The flight after which each aircraft of fault campaign ``fc`` fails (-1: not within
+    ``n_flights``), from the usage/fault phase alone (`CMP.flight_scenario` and `CMP.advance`, as in
+    `CMP.run_chunk`; no record is simulated), and the aircraft that carry a fault."""
+    laws = fleet.fault_laws()
+    models = CMP.fault_models(cfg, fc, laws)
+    _, st0 = CMP.initial(cfg, nominal)
+
+    @jax.jit
+    def fly(models, st0):
+        def step(st, _):
+            keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)
+            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None))(keys[:, 1], st.flight, cfg)
+            faults, usage = jax.vmap(CMP.advance, in_axes=(0, 0, 0, 0, None, None))(
+                models, st.faults, st.usage, out["inc"], st.flight, laws)
+            failed = jnp.any(jax.vmap(laws.status)(models, faults)["failed"], axis=(1, 2))
+            return dataclasses.replace(st, key=keys[:, 0], flight=st.flight + 1, faults=faults, usage=usage), failed
+
+        return jax.lax.scan(step, st0, None, length=n_flights)[1]
+
+    failed = np.asarray(fly(models, st0))  # (flights, A)
+    first = np.where(failed.any(axis=0), np.argmax(failed, axis=0), -1)
+    return first, np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
+
+
+@pytest.mark.slow
+def test_quick_config_fault_campaigns_fail_after_a_baseline_within_their_cap():
+    """configs/quick.toml's accelerated laws: every faulty aircraft of every mode fails after its
+    healthy baseline (onset at flights 6-8) and within the campaign's cap; the healthy ones never."""
+    cfg, nominal = fleet.load_campaign(QUICK)
+    for fc in cfg.faults:
+        first, faulty = _usage_phase_failures(cfg, nominal, fc, fc.max_flights)
+        assert faulty.sum() == 3, fc.name
+        assert np.all(first[~faulty] == -1), (fc.name, first)
+        assert np.all((first[faulty] >= 10) & (first[faulty] < fc.max_flights)), (fc.name, first)

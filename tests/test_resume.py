@@ -27,7 +27,7 @@ from ehsa_jax.config import ConfigError
 from ehsa_jax.fleet import campaign as CMP
 
 ROOT = Path(__file__).resolve().parents[1]
-QUICK = ROOT / "configs" / "quick.toml"
+QUICK = ROOT / "tests" / "data" / "small_campaign.toml"  # configs/quick.toml's scenario, 2 aircraft
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ HELP = "simulate the fleet campaign and write its dataset"
 def add_arguments(p) -> None:
     p.add_argument("--config", default="paper",
                    help="campaign TOML file, or the name of a shipped one (paper: 10 aircraft x 100 flights; "
-                        "quick: 2 x 4 short flights)")
+                        "quick: 6 x 12 short flights and one accelerated run-to-failure campaign per fault mode)")
     p.add_argument("--out", type=Path, default=Path("out/fleet"), help="output directory (dataset.h5, checkpoints/)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
