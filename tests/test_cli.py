@@ -64,8 +64,8 @@ def _error(capsys, argv, *, code=2):
 def test_registry_builds_every_subcommand_with_help_and_defaults():
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    assert list(sub.choices) == [row.name for row in cli.SUBCOMMANDS] == ["validate", "fleet", "calibrate", "rig", "bench",
-                                                                             "fmeca"]
+    assert list(sub.choices) == [row.name for row in cli.SUBCOMMANDS] == ["run", "validate", "fleet", "calibrate", "rig",
+                                                                             "bench", "fmeca"]
     for name, p in sub.choices.items():
         assert isinstance(p.formatter_class, type) and issubclass(p.formatter_class, argparse.ArgumentDefaultsHelpFormatter)
         for action in p._actions:
@@ -329,6 +329,25 @@ def test_installed_package_ships_configs_and_benchmarks(tmp_path, editable):
     inside = str(src) if editable else str(venv)
     assert got["file"].startswith(inside) and got["bench"].startswith(inside), got
     assert (got["aircraft"], got["flights"], got["quick"], got["rate"], got["same"]) == (10, 100, 6, 1000.0, True)
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--seeds", "1,x"], "--seeds"),
+    (["--config", "no_such_campaign"], "no_such_campaign"),
+    (["--config", "BADPHM"], "phm.technique"),
+])
+def test_run_refuses_bad_input_before_work(tmp_path, capsys, args, match):
+    if "BADPHM" in args:
+        from ehsa_jax.config import CONFIG_DIR
+
+        bad = tmp_path / "bad.toml"
+        bad.write_text((CONFIG_DIR / "quick.toml").read_text().replace('pair = "nominal.toml"', f'pair = "{CONFIG_DIR / "nominal.toml"}"')
+                       + '\n[phm]\ntechnique = "vote"\n')
+        args = ["--config", str(bad)]
+    assert cli.main(["run", *args, "--out", str(tmp_path / "out"), "--no-compile-cache"]) == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and match in err
+    assert not (tmp_path / "out" / "fleet").exists()
 
 
 def test_fmeca_prints_the_ranking(tmp_path, capsys):

@@ -2,6 +2,7 @@
 
 Subcommands (``ehsa-jax <subcommand> -h`` for each one's options):
 
+- ``run``: the paper's study end to end (campaigns, diagnosis, prognosis) and its results table;
 - ``validate``: the validation responses of a pair against their targets;
 - ``fleet``: the fleet campaign and its dataset;
 - ``calibrate``: a unit's parameters from its rig file (fit and posterior);
@@ -34,6 +35,7 @@ class Subcommand(NamedTuple):
 
 
 SUBCOMMANDS: tuple[Subcommand, ...] = (
+    Subcommand("run", "ehsa_jax.cli.run"),
     Subcommand("validate", "ehsa_jax.cli.validate"),
     Subcommand("fleet", "ehsa_jax.cli.fleet"),
     Subcommand("calibrate", "ehsa_jax.cli.calibrate"),

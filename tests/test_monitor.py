@@ -1,0 +1,89 @@
+"""Fleet monitoring glue: condition correction, the measurability guard, padded detection, selection, classification rows."""
+
+import numpy as np
+import pytest
+
+from ehsa_jax.diagnostics import detection as DET
+from ehsa_jax.diagnostics import indicators as IND
+from ehsa_jax.diagnostics import monitor as MON
+from ehsa_jax.diagnostics.selection import check_measurable
+from ehsa_jax.faults.config import MODES
+
+
+def _series(rng, *, n=160, unit=1, mode=-1, onset=None, slope_pct=0.0, temp_coeff=0.0008, names=("sine_gain_m_a", "nb_i_a")):
+    """A synthetic actuator: gain 0.09 m/A with a fluid-temperature effect and a fault ramp after ``onset``."""
+    t_amb = 288.0 + 15.0 * rng.standard_normal(n)
+    time_s = np.tile([30.0, 60.0], n // 2)
+    t_fluid = t_amb + 0.2 * time_s  # warming since the pumps started: known covariates only
+    size = np.zeros((n, 4))
+    if onset is not None:
+        size[onset:, mode] = slope_pct * np.arange(n - onset)
+    gain = 0.09 * (1 + temp_coeff * (t_fluid - 300.0)) * (1 + 0.01 * size[:, 0] * 0.3) + 2e-5 * rng.standard_normal(n)
+    nb = 1e-4 + 5e-6 * rng.standard_normal(n) + 4e-3 * size[:, 2] / 100.0
+    x = np.stack([gain, nb], axis=1)[:, : len(names)]
+    t_fh = np.repeat(np.arange(n // 2) * 5.0, 2)
+    truth = IND.Truth(size_pct=size, t_fluid_k=t_fluid, rul_fh=np.full(n, 100.0), censored=np.zeros(n, bool),
+                      mode=mode, t_onset_fh=float(t_fh[onset]) if onset is not None else float("nan"),
+                      t_eol_fh=float(t_fh[-1] + 5.0) if onset is not None else float("nan"))
+    return IND.ActuatorSeries(unit=unit, actuator=1, campaign="test", t_fh=t_fh, air_h=np.full(n, 5.0),
+                              flight=np.repeat(np.arange(n // 2), 2), x=x, cov=np.stack([t_amb, time_s], 1),
+                              names=tuple(names), truth=truth)
+
+
+def test_condition_correction_removes_the_temperature_effect(getkey):
+    rng = np.random.default_rng(0)
+    s = _series(rng, temp_coeff=0.0008)
+    rep = IND.confounder_report([s], 100)["sine_gain_m_a"]
+    # the raw indicator follows the fluid temperature by the model's 0.08 %/K; corrected, it does not
+    assert rep["slope_pct_per_k_raw"] == pytest.approx(0.08, rel=0.05)
+    assert abs(rep["slope_pct_per_k_corrected"]) < 0.004
+    assert abs(rep["corr_corrected"]) < 0.2 < 0.9 < rep["corr_raw"]
+    # without a temperature effect the correction leaves the noise as it was
+    r, _, sd = IND.condition_residuals(_series(rng, temp_coeff=0.0), 100)
+    assert sd[0] == pytest.approx(2e-5, rel=0.2)
+
+
+def test_indicators_refuse_what_the_aircraft_cannot_measure():
+    with pytest.raises(ValueError, match="t_fluid_k"):
+        check_measurable(["sine_gain_m_a", "t_fluid_k"])
+    with pytest.raises(ValueError, match="ffr_rms_n"):
+        check_measurable(list(IND.CANDIDATES) + ["ffr_rms_n"])
+    check_measurable(list(IND.CANDIDATES) + list(IND.COVARIATES))  # the inputs the run uses
+
+
+def test_padded_batch_detection_equals_one_series_at_a_time():
+    rng = np.random.default_rng(1)
+    a = _series(rng, n=160, unit=1, mode=0, onset=120, slope_pct=1.0)
+    b = _series(rng, n=240, unit=2)
+    cfg = DET.DetectionConfig(n_baseline=100, window=10)
+    both = MON.detect_series([a, b], ["sine_gain_m_a"], cfg)
+    alone = MON.detect_series([a], ["sine_gain_m_a"], cfg)
+    np.testing.assert_array_equal(both[0].flags, alone[0].flags)
+    np.testing.assert_array_equal(both[0].first, alone[0].first)
+    assert both[0].flags.shape == (3, 160) and both[1].flags.shape == (3, 240)
+    # the ramp (0.3 % of gain per % of critical) is found after its onset by the band
+    assert 120 <= both[0].first[0] < 150
+
+
+def test_selection_picks_the_indicator_that_tracks_the_fault():
+    rng = np.random.default_rng(2)
+    jet = MODES.index("jet_pipe")
+    carriers = [_series(rng, n=200, unit=u, mode=jet, onset=100, slope_pct=0.8 + 0.1 * u) for u in (1, 2, 3)]
+    table, chosen = MON.select_features(carriers, 100)
+    assert chosen == {"jet_pipe": "nb_i_a"}
+    row = next(r for r in table if r["feature"] == "nb_i_a")
+    assert row["unit"] == "mA" and row["abs_spearman"] > 0.9
+
+
+def test_classification_rows_start_at_detection_and_carry_the_mode():
+    rng = np.random.default_rng(3)
+    s = _series(rng, n=200, unit=4, mode=0, onset=120, slope_pct=1.0)
+    h = _series(rng, n=200, unit=5)
+    cfg = DET.DetectionConfig(n_baseline=100, window=10)
+    dets = MON.detect_series([s, h], ["sine_gain_m_a", "nb_i_a"], cfg)
+    x, y, g = MON.classification_rows([s, h], dets, 0, 100)
+    k = int(dets[0].first[0])
+    assert k > 0 and x.shape == (200 - k, 2)
+    assert set(y.tolist()) == {0} and set(g.tolist()) == {4}
+    # standardised: the gain column at the end sits many baseline deviations up, the null bias does not
+    assert x[-1, 0] > 10 and abs(np.median(x[:, 1])) < 3

@@ -1,0 +1,63 @@
+"""The end-to-end run: settings, and `ehsa-jax run` on the quick configuration writing a complete report."""
+
+import json
+
+import pytest
+
+from ehsa_jax import report as R
+from ehsa_jax.config import ConfigError
+from ehsa_jax.faults.config import MODES
+
+
+@pytest.mark.parametrize("table, match", [
+    ({"nope": 1}, "unknown key"),
+    ({"technique": "voting"}, "phm.technique"),
+    ({"n_baseline": 3}, "n_baseline"),
+    ({"features": {"corrosion": "gain_m_a"}}, "phm.features"),
+])
+def test_bad_phm_settings_are_refused(table, match):
+    with pytest.raises(ConfigError, match=match):
+        R.parse_phm(table)
+
+
+def test_phm_settings_defaults_and_baseline_from_the_onset():
+    s = R.parse_phm({"window": 5, "band_persistence": [2, 3], "features": {"crack": "sine_gain_m_a"}})
+    assert s.window == 5 and s.band_persistence == (2, 3) and dict(s.features) == {"crack": "sine_gain_m_a"}
+    cfg, _, phm, digest = R.load_run_config("paper")
+    assert R._n_baseline(cfg, phm) == 100 and len(digest) == 16  # onset >= flight 50: 2 check points per flight
+
+
+def test_markdown_marks_met_and_missed_targets():
+    case = dict(feature="sine_gain_m_a", feature_unit="%", detected="3/3", detection_size_pct=12.0,
+                detection_delay_fh=40.0, ph_fh=30.0, ra_mean=0.9, cra=0.85)
+    case["targets"] = R._check_targets("crack", case)
+    assert case["targets"]["detection_size_pct"]["met"] and not case["targets"]["ph_fh"]["met"]
+    r = dict(config="x", config_hash="h", seed=1, cases={"crack": case}, n_baseline=100,
+             false_alarms_per_1000fh=dict(total=0.0, per_technique={"band": 0.0}, monitored_fh=5000.0),
+             classification_accuracy=0.97, classification_target=0.95, confusion_matrix=[[1, 0, 0, 0]] * 4,
+             wall_s=1.0, timings=dict(campaigns_wall_s=1.0))
+    md = R.results_markdown(r)
+    assert "12.0 (15.3) ✓" in md and "30 (44) ✗" in md
+
+
+@pytest.mark.slow
+def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
+    res = R.run("quick", tmp_path, progress=False)
+    rep = tmp_path / "report"
+    data = json.loads((rep / "results.json").read_text())
+    assert (rep / "results.md").is_file()
+    assert set(data["cases"]) == set(MODES)
+    for mode, c in data["cases"].items():
+        for k in ("detection_size_pct", "detection_delay_fh", "ph_fh", "ra_mean", "cra", "feature", "technique"):
+            assert k in c, (mode, k)
+    for k in ("false_alarms_per_1000fh", "classification_accuracy", "confusion_matrix", "wall_s", "seed",
+              "config_hash"):
+        assert k in data
+    assert data["seed"] == res["seed"]
+    for f in data["figures"]:
+        assert (rep / f).is_file()
+    assert any(f.startswith("trend_") for f in data["figures"])
+    # a second run reuses the finished campaigns and gives the same table
+    again = R.run("quick", tmp_path, progress=False, figures=False)
+    assert again["cases"]["crack"]["detection_size_pct"] == res["cases"]["crack"]["detection_size_pct"]
+    assert again["timings"]["campaigns_wall_s"] < res["timings"]["campaigns_wall_s"]
