@@ -14,7 +14,16 @@ parallel, pre-flight checks not included).
 ``quick=True``: one chunk (5 flights) of the fleet instead of 100 flights, extrapolated linearly
 to 100 flights (records carry ``"extrapolated": true``), and 3 full-fidelity chunks.
 
-    python experiments/bench_campaign.py [--quick]     # JSON lines, then a table
+``--faults`` (`fault_campaigns`): the four run-to-failure campaigns of configs/paper.toml, each
+projected from a few measured chunks: the usage/fault phase alone (no record simulated, cheap)
+gives each faulty aircraft's failure flight and the fault sizes at every chunk start, hence the
+flights the campaign flies and which of its chunks are dense or sparse (`ehsa_jax.fleet.campaign`
+"Reduced schedule"); one dense and one sparse chunk are timed; the campaign's wall time is
+compile + dense chunks × dense chunk time + sparse chunks × sparse chunk time. Records
+``fault_<name>_wall_s`` (``flights``, ``aircraft`` flown, chunk counts beside it) and
+``full_campaign_wall_s`` = the healthy campaign + the four (``extrapolated: true``).
+
+    python experiments/bench_campaign.py [--quick] [--faults]     # JSON lines, then a table
 """
 
 from __future__ import annotations
@@ -60,7 +69,7 @@ def run(quick: bool = False) -> list[dict]:
     extra = dict(extrapolated=True, measured_flights=cfg.flights) if quick else {}
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        res = fleet.run_campaign(cfg, nominal, tmp, progress=False)
+        res = fleet.run_campaign(cfg, nominal, tmp, progress=False, campaign="healthy")
         wall = time.perf_counter() - t0
         size = os.path.getsize(Path(tmp) / "dataset.h5")
     t = res.timings
@@ -108,9 +117,101 @@ def run(quick: bool = False) -> list[dict]:
     return recs
 
 
+def failure_schedule(cfg, nominal, fc, laws=None, block: int = 40):
+    """The usage/fault phase of fault campaign ``fc`` alone (no record simulated), flown until its
+    faulty aircraft have all failed or ``fc.max_flights``: each one's failure flight (-1: none) and
+    the campaign's flights and dense/sparse chunk counts under its schedule; wall time of the phase."""
+    import jax.numpy as jnp
+
+    from ehsa_jax.fleet import campaign as CMP
+
+    laws = CMP.fault_laws() if laws is None else laws
+    models = CMP.fault_models(cfg, fc, laws)
+    faulty = np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
+    members = np.flatnonzero(faulty) if not fc.controls else np.arange(cfg.aircraft)
+    fl, st = CMP.initial(cfg, nominal)
+    _, models, st = CMP.subset_aircraft((fl, models, st), members, cfg.aircraft)
+
+    @jax.jit
+    def fly(models, st):
+        def step(st, _):
+            keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)
+            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None))(keys[:, 1], st.flight, cfg)
+            faults, usage = jax.vmap(CMP.advance, in_axes=(0, 0, 0, 0, None, None))(
+                models, st.faults, st.usage, out["inc"], st.flight, laws)
+            now, after = jax.vmap(laws.status)(models, st.faults), jax.vmap(laws.status)(models, faults)
+            return (dataclasses.replace(st, key=keys[:, 0], flight=st.flight + 1, faults=faults, usage=usage),
+                    (jnp.max(now["size_pct"], axis=(1, 2)), jnp.any(after["failed"], axis=(1, 2))))
+
+        return jax.lax.scan(step, st, None, length=block)
+
+    t0 = time.perf_counter()
+    pct, failed = [], []
+    while len(pct) * block < fc.max_flights:
+        st, (p, f) = fly(models, st)
+        pct.append(np.asarray(p))
+        failed.append(np.asarray(f))
+        if np.all(np.concatenate(failed)[:, faulty[members]].any(axis=0)):
+            break
+    wall = time.perf_counter() - t0
+    pct, failed = np.concatenate(pct), np.concatenate(failed)
+    fail = np.where(failed.any(axis=0), np.argmax(failed, axis=0), -1)
+    chunk = cfg.chunk_of(fc)
+    ok = faulty[members]
+    last = int(np.max(np.where(fail[ok] >= 0, fail[ok], fc.max_flights - 1)))
+    flights = min(fc.max_flights, (last // chunk + 1) * chunk)
+    sparse_sched = fc.window_every > 1 or fc.check_every > 1
+    dense = sparse = 0
+    for c0 in range(0, flights, chunk):
+        alive = ok & ((fail < 0) | (fail >= c0))
+        hot = bool(np.any(pct[min(c0, len(pct) - 1)][alive] >= fc.dense_above_pct)) if c0 < len(pct) else True
+        if sparse_sched and not hot:
+            sparse += 1
+        else:
+            dense += 1
+    return dict(units=(members + 1).tolist(), fail_flight=fail[ok].tolist(), flights=flights, dense_chunks=dense,
+                sparse_chunks=sparse, usage_phase_s=wall, scanned=len(pct))
+
+
+def fault_campaigns(healthy_wall_s: float | None = None) -> list[dict]:
+    """Projected wall time of each fault campaign of configs/paper.toml (module doc, ``--faults``)."""
+    cfg, nominal = fleet.load_campaign(PAPER)
+    recs, total = [], 0.0
+    for fc in cfg.faults:
+        sch = failure_schedule(cfg, nominal, fc)
+        chunk = cfg.chunk_of(fc)
+        times = {}
+        for kind, p in (("dense", 0.0), ("sparse", 100.0)):
+            if sch[f"{kind}_chunks"] == 0:
+                continue
+            one = dataclasses.replace(fc, dense_above_pct=p, window_every=fc.window_every if p else 1,
+                                      check_every=fc.check_every if p else 1)
+            c = dataclasses.replace(cfg, faults=(one,))
+            res = fleet.run_campaign(c, nominal, None, progress=False, campaign=fc.name, stop_after=chunk)
+            times[kind] = (res.timings["compile_s"], res.timings["chunk_wall_s"][0], res.n_devices,
+                           res.timings["aircraft_flown"])
+        compile_s = sum(v[0] for v in times.values())
+        sim = sum(sch[f"{k}_chunks"] * v[1] for k, v in times.items())
+        wall = compile_s + sim
+        total += wall
+        recs.append(_rec(f"fault_{fc.name}_wall_s", wall, "s", extrapolated=True, flights=sch["flights"],
+                         aircraft=next(iter(times.values()))[3], devices=next(iter(times.values()))[2],
+                         chunk=chunk, dense_chunks=sch["dense_chunks"], sparse_chunks=sch["sparse_chunks"],
+                         dense_chunk_s=times.get("dense", (0, None))[1], sparse_chunk_s=times.get("sparse", (0, None))[1],
+                         compile_s=compile_s, fail_flight=sch["fail_flight"], units=sch["units"],
+                         solver=cfg.solver, dt_s=cfg.dt_s, usage_phase_only_s=sch["usage_phase_s"]))
+    if healthy_wall_s is not None:
+        recs.append(_rec("full_campaign_wall_s", healthy_wall_s + total, "s", extrapolated=True,
+                         note="healthy campaign + the four fault campaigns (projected from measured chunks)"))
+    return recs
+
+
 def main(argv=None):
-    quick = "--quick" in (argv if argv is not None else sys.argv[1:])
+    argv = argv if argv is not None else sys.argv[1:]
+    quick = "--quick" in argv
     recs = run(quick)
+    if "--faults" in argv:
+        recs += fault_campaigns(recs[0]["value"])
     for r in recs:
         print(json.dumps(r))
     print(f"\n{'metric':36} {'value':>12}  unit")

@@ -28,11 +28,13 @@ import numpy as np
 import pytest
 
 from ehsa_jax import features as F
+from ehsa_jax import params as P
 from ehsa_jax import paths as PP
 from ehsa_jax import fleet, io
 from ehsa_jax.config import ConfigError, load_toml
 from ehsa_jax.faults import config as FC
 from ehsa_jax.fleet import campaign as CMP
+from ehsa_jax.fleet import dataset as DS
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "configs" / "quick.toml"
@@ -95,6 +97,15 @@ SHARDED_SCRIPT = textwrap.dedent("""
     res = fleet.run_campaign(cfg, nominal, None, progress=False, shard=True, campaign="healthy")
     assert res.n_devices == 2, res.n_devices
     io.write_dataset(sys.argv[2], res.dataset)
+    # one faulty aircraft alone on 2 devices: replicated, its record batches sharded
+    import dataclasses
+    fc = cfg.faults[0]
+    modes = tuple(dataclasses.replace(m, onset_min=2, onset_max=2) for m in fc.spec.modes)
+    fc = dataclasses.replace(fc, spec=dataclasses.replace(fc.spec, modes=modes), controls=False, chunk=4)
+    res = fleet.run_campaign(dataclasses.replace(cfg, faults=(fc,)), nominal, None, progress=False, shard=True,
+                             campaign="demag")
+    assert res.n_devices == 2 and res.timings["aircraft_flown"] == 1, (res.n_devices, res.timings)
+    io.write_dataset(sys.argv[3], res.dataset)
 """)
 
 
@@ -108,7 +119,8 @@ def sharded_run(tmp_path_factory):
     """Start the 2-device campaign in a subprocess; the test that needs its result waits for it."""
     out = tmp_path_factory.mktemp("sharded") / "dataset.h5"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-c", SHARDED_SCRIPT, str(SMALL), str(out)], env=env,
+    proc = subprocess.Popen([sys.executable, "-c", SHARDED_SCRIPT, str(SMALL), str(out), str(out.with_name("faulty.h5"))],
+                            env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     yield proc, out
     if proc.poll() is None:
@@ -270,6 +282,16 @@ def _set(doc, path, value):
     ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 4, "colour": 1}],
      r"unknown key\(s\) \['colour'\]"),
     ("faults.demagnetization.aircraft", [3], r"faults.demagnetization.aircraft = 3: allowed range \[1, 2\]"),
+    ("campaign.solver", "euler", r"campaign.solver = 'euler' is not allowed; allowed: heun, etd_heun, rk4"),
+    ("campaign.dt_s", 0.0, r"campaign.dt_s = 0.0 is out of range"),
+    ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 6, "chunk": 4}],
+     r"max_flights = 6 is not a multiple of faults.campaign\[demag\].chunk = 4"),
+    ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 8, "chunk": 4, "check_every": 3}],
+     r"check_every = 3 must divide faults.campaign\[demag\].chunk = 4"),
+    ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 8, "controls": "no"}],
+     r"controls = 'no': expected true or false"),
+    ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 8, "chunk": -1}],
+     r"chunk = -1 is out of range"),
 ])
 def test_bad_config_values_raise_clear_errors(path, value, match):
     doc = _set(copy.deepcopy(_doc()), path, value)
@@ -285,7 +307,9 @@ def test_shipped_configs_are_valid():
         (mode,) = [m for m in fc.spec.modes if m.count]
         assert fc.modes == (mode.name,) and mode.count == 3 and set(mode.aircraft) & set(cfg.test_aircraft)
     back = cfg.faults[-1]
-    assert back.window_every == 10 and back.check_every == 1 and back.dense_above_pct == 10.0
+    assert back.window_every == 40 and back.check_every == 20 and back.dense_above_pct == 100.0
+    assert all(not fc.controls and 3 * cfg.chunk_of(fc) * cfg.scenario.windows.count >= 700 for fc in cfg.faults)
+    assert cfg.solver == "heun" and cfg.dt_s == 1.0e-4
     assert cfg.scenario.flight.mean_duration_h == 5.0 and cfg.scenario.flight.duration_distribution == "fixed"
     assert cfg.flights * cfg.scenario.flight.mean_duration_h * cfg.aircraft == 5000.0
     assert cfg.scenario.windows.count == 8
@@ -444,11 +468,15 @@ def test_cli_writes_dataset_and_checkpoints_and_resumes(runs, tmp_path, capsys, 
 
 
 @pytest.mark.slow
-def test_sharded_campaign_equals_unsharded(runs, sharded_run):
+@pytest.mark.parametrize("which", ["healthy", "faulty_only"])
+def test_sharded_campaign_equals_unsharded(runs, sharded_run, faulty_only, which):
     proc, out = sharded_run
     log, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, log[-3000:]
-    sharded, single = io.read_dataset(out), runs["a"].dataset
+    if which == "healthy":
+        sharded, single = io.read_dataset(out), runs["a"].dataset
+    else:  # the aircraft replicated, the record batches sharded
+        sharded, single = io.read_dataset(out.with_name("faulty.h5")), faulty_only["full"].dataset
     # Bookkeeping blocks are exact. Float blocks: XLA compiles the half-size per-device batch with
     # different vectorisation, so float32 results differ in the last bits, and the quantised closed
     # loop (ADC/DAC levels) amplifies a last-bit difference into an occasional one-LSB difference
@@ -459,6 +487,8 @@ def test_sharded_campaign_equals_unsharded(runs, sharded_run):
         for blk in io.BLOCKS:
             x, y = getattr(getattr(sharded, split), blk), getattr(getattr(single, split), blk)
             assert x.shape == y.shape
+            if y.size == 0:  # the faulty aircraft alone: no test-split rows
+                continue
             if blk in ("A", "T", "Y"):
                 np.testing.assert_array_equal(x, y, err_msg=f"{blk}_{split}")
             else:
@@ -565,6 +595,10 @@ def wear(quick, tmp_path_factory):
 
 def _all(ds, block, name):
     return np.concatenate([ds.column(s, block, name) for s in ("dev", "test")])
+
+
+def _block(ds, block):
+    return np.concatenate([getattr(getattr(ds, s), block) for s in ("dev", "test")])
 
 
 @pytest.mark.slow
@@ -695,3 +729,138 @@ def test_quick_config_fault_campaigns_fail_after_a_baseline_within_their_cap():
         assert faulty.sum() == 3, fc.name
         assert np.all(first[~faulty] == -1), (fc.name, first)
         assert np.all((first[faulty] >= 10) & (first[faulty] < fc.max_flights)), (fc.name, first)
+
+
+def _faulty_only(cfg, onset=2, chunk=4):
+    """The small campaign's demagnetization campaign with its onset at flight ``onset``, flying the
+    faulty aircraft alone (controls = false) in chunks of ``chunk`` flights."""
+    fc = cfg.faults[0]
+    modes = tuple(dataclasses.replace(m, onset_min=onset, onset_max=onset) for m in fc.spec.modes)
+    fc = dataclasses.replace(fc, spec=dataclasses.replace(fc.spec, modes=modes), controls=False, chunk=chunk)
+    return dataclasses.replace(cfg, faults=(fc,))
+
+
+@pytest.fixture(scope="module")
+def faulty_only(quick, tmp_path_factory):
+    cfg, nominal = quick
+    cfg = _faulty_only(cfg)
+    base = tmp_path_factory.mktemp("faulty_only")
+    kw = dict(progress=False, campaign="demag")
+    full = fleet.run_campaign(cfg, nominal, base / "full", **kw)
+    killed = fleet.run_campaign(cfg, nominal, base / "resumed", stop_after=4, **kw)
+    resumed = fleet.run_campaign(cfg, nominal, base / "resumed", resume=True, **kw)
+    return dict(cfg=cfg, full=full, killed=killed, resumed=resumed)
+
+
+@pytest.mark.slow
+def test_faulty_aircraft_alone_fly_the_healthy_campaigns_flights(runs, faulty_only):
+    """controls = false: only aircraft 1 flies, with its own parameters, keys and flights: its
+    records before the onset equal the healthy campaign's bit for bit, in another chunk length."""
+    res, healthy = faulty_only["full"], runs["a"].dataset
+    ds = res.dataset
+    assert res.timings["aircraft_flown"] == 1 and list(res.units) == [1]
+    assert set(_all(ds, "A", "unit")) == {1} and ds.attrs["faulty_aircraft"] == "1" and ds.attrs["failed_aircraft"] == "1"
+    assert ds.attrs["controls"] is False or ds.attrs["controls"] == 0
+    assert set(ds.flights["unit"]) == {1}
+    flight = _all(ds, "A", "flight")
+    hs, pre = _all(ds, "A", "hs"), flight <= 2
+    assert np.all(hs[pre] == 1) and np.all(hs[(flight == 3) & (_all(ds, "A", "actuator") == 1)] == 0)  # onset: flight 2
+    h_unit, h_flight = _all(healthy, "A", "unit"), _all(healthy, "A", "flight")
+    h_pre = (h_unit == 1) & (h_flight <= 2)
+    # Ids, flights, times and the fault state are exact (A: all but the censor flag, the faulty
+    # aircraft's life ends). Float blocks: the same inputs and keys, but XLA vectorises a batch of 1
+    # aircraft (4 records) otherwise than one of 2 (8), so float32 sums differ in the last bits (the
+    # window means of W by <= 1 ulp) and the quantised closed loop turns an occasional last-bit
+    # difference into one LSB, as between the sharded and the unsharded campaign (below).
+    cols = [j for j, n in enumerate(ds.A_var) if n != "censored"]
+    np.testing.assert_array_equal(_block(ds, "A")[pre][:, cols], _block(healthy, "A")[h_pre][:, cols])
+    np.testing.assert_array_equal(_block(ds, "T")[pre], _block(healthy, "T")[h_pre])
+    np.testing.assert_allclose(_block(ds, "W")[pre], _block(healthy, "W")[h_pre], rtol=1e-6)
+    worst = {}
+    for blk in ("X_s", "X_v"):
+        x, y = _block(ds, blk)[pre], _block(healthy, blk)[h_pre]
+        scale = np.maximum(np.max(np.abs(y), axis=0, keepdims=True), 1e-30)
+        worst[blk] = float(np.max(np.abs(x - y) / scale))
+    print("faulty alone vs healthy campaign, worst feature difference / column scale:", worst)
+    assert max(worst.values()) < 5e-3, worst
+    fl, hf = ds.flights, healthy.flights
+    h_rows = (hf["unit"] == 1) & (hf["flight"] <= 2)
+    for k in ("air_time_h", "acc_flight_hours", "acc_load_cycles"):
+        np.testing.assert_array_equal(fl[k][fl["flight"] <= 2], hf[k][h_rows], err_msg=k)
+    # after the onset the same flights, now with the fault
+    assert not np.array_equal(_block(ds, "X_s")[flight == 3], _block(healthy, "X_s")[(h_unit == 1) & (h_flight == 3)])
+
+
+@pytest.mark.slow
+def test_faulty_only_campaign_resume_is_bit_identical(faulty_only):
+    full, killed, resumed = faulty_only["full"], faulty_only["killed"], faulty_only["resumed"]
+    assert killed.dataset is None and int(killed.state.flight) == 4 and resumed.timings["resumed_from"] == 4
+    assert io.datasets_equal(resumed.dataset, full.dataset)
+
+
+# ----------------------------------------------------------------------------------------------
+# The campaign's solver option
+
+
+def _check_extras(meas, m):  # the check columns of `ehsa_jax.fleet.dataset.build_dataset`
+    return (DS._null_bias_checks(meas, m), meas["gain_m_a"][..., 3, :], meas["yd_abs_m"][..., 4, :],
+            meas["yd_abs_m"][..., 5, :])
+
+
+def _window_extras(meas, m):
+    return (meas["i_mean_a"][..., 0, :], meas["gain_m_a"][..., 0, :], meas["yd_abs_m"][..., 0, :],
+            meas["yd_abs_m"][..., 0, :])
+
+
+def solver_feature_agreement(cfg, nominal, n_keys: int = 6, solver="etd_heun", dt_s=2.0e-4, seed=3):
+    """X_s features (`DS.X_S_VARS`) of one flight's 4 checks and K windows of aircraft 1 (noise on)
+    under ``solver`` / ``dt_s`` against ``cfg.solver`` / ``cfg.dt_s``, same inputs and noise keys.
+
+    **Returns:** ``(diff, sigma)`` ``(records, 2, n_Xs)``: |other − base| with the base keys, and the
+    std of the base features over ``n_keys`` sets of noise keys (the record's noise spread)."""
+    fl, st = CMP.initial(cfg, nominal)
+    p = jax.tree.map(lambda a: a[0], fl)
+    scen = CMP.flight_scenario(jax.random.key(seed), 0, cfg)
+    n_warm = round(cfg.warmup_s * cfg.scenario.windows.rate_hz)
+    kinds = ((scen["check"], CMP.check_segments(cfg.scenario, n_warm), _check_extras),
+             (scen["win"], CMP.window_segments(cfg.scenario, n_warm), _window_extras))
+
+    def features(c, keys_of):
+        out = []
+        for inputs, segs, extras in kinds:
+            n = jax.tree.leaves(inputs)[0].shape[0]
+            keys = keys_of(n)  # (R, n)
+            r = keys.shape[0]
+            batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (r,) + a.shape).reshape((-1,) + a.shape[1:]), inputs)
+            params = P.broadcast(p, r * n)
+            m, failed = jax.jit(lambda pr, i, k: CMP._simulate_records(pr, i, k, segs, c, None))(params, batch, keys.reshape(-1))
+            assert not np.asarray(failed).any()
+            m = jax.tree.map(lambda a: np.asarray(a).reshape((r, n) + a.shape[1:]), m)
+            out.append(DS._features(m, 0, extras)[0])  # (R, n, 2, n_Xs)
+        return np.concatenate(out, axis=1)
+
+    base_keys = jax.random.split(jax.random.key(seed + 1), 64)
+    keys = lambda n: jax.random.split(jax.random.key(seed + 2), n_keys * n).reshape(n_keys, n)  # noqa: E731
+    spread = features(cfg, keys)
+    base = features(cfg, lambda n: base_keys[:n][None])
+    other = features(dataclasses.replace(cfg, solver=solver, dt_s=dt_s), lambda n: base_keys[:n][None])
+    return np.abs(other[0] - base[0]), np.std(spread, axis=0, ddof=1)
+
+
+@pytest.mark.slow
+def test_etd_heun_at_2e4_gives_the_features_of_heun_at_1e4(quick):
+    """X_s features of the check and window records under etd_heun at dt = 2e-4 s against heun at
+    1e-4 s (same inputs and noise keys), in units of each feature's noise standard deviation.
+
+    Measured (this scenario, 4 checks + 2 windows, 6 key sets): the worst record differs by 0.2 σ
+    (dp_*) to 1.05 σ (yd_ramp_abs_m; err_mean_m, y_mean_m 0.97 σ), so etd_heun does NOT meet a
+    0.2 σ agreement and the shipped campaigns keep heun; the bound here (1.5 σ) pins that figure,
+    a broken scheme (or a diverged record) fails it."""
+    cfg, nominal = quick
+    diff, sigma = solver_feature_agreement(cfg, nominal)
+    ratio = diff / np.maximum(sigma, 1e-30)
+    worst = np.max(ratio.reshape(-1, ratio.shape[-1]), axis=0)
+    print("etd_heun/2e-4 vs heun/1e-4, worst |diff| / noise sigma per X_s feature:",
+          dict(zip(DS.X_S_VARS, np.round(worst, 3))))
+    print("mean |diff| / noise sigma over records and features:", float(np.mean(ratio)))
+    assert np.all(np.isfinite(worst)) and np.all(worst <= 1.5), dict(zip(DS.X_S_VARS, worst))

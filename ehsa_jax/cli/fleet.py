@@ -2,7 +2,8 @@
 
 Writes ``OUT/dataset.h5`` (N-CMAPSS layout, docs/dataset.md), ``OUT/checkpoints/`` (orbax, every
 ``campaign.checkpoint_every`` flights), ``OUT/campaign.json`` (what a resume must match) and
-``OUT/timings.json`` (compile, simulate, checkpoint and dataset times [s]). The aircraft are
+``OUT/timings.json`` (compile, simulate, checkpoint and dataset times [s]); each fault campaign's
+in ``OUT/faults/<name>/`` (with the aircraft and flights it flew). The aircraft are
 sharded over the CPU host devices (``--host-devices``, set before JAX starts). ``--config``
 takes a TOML file or the name of a shipped campaign (``paper``, ``quick``).
 """
@@ -62,9 +63,16 @@ def run(args) -> int:
     CC.compiling("the campaign chunk function")
     res = fleet.run_campaign(cfg, nominal, out, resume=args.resume, progress=not args.no_progress)
     (out / "timings.json").write_text(json.dumps(dict(res.timings, n_devices=res.n_devices), indent=1))
+    for name, r in res.faults.items():
+        (out / "faults" / name / "timings.json").write_text(json.dumps(dict(r.timings, n_devices=r.n_devices), indent=1))
     ds = res.dataset
     print(f"dataset:     {out / 'dataset.h5'}  ({ds.dev.n_rows} dev + {ds.test.n_rows} test rows, "
           f"{len(ds.X_s_var)} X_s + {len(ds.X_v_var)} X_v features)")
+    for name, r in res.faults.items():
+        f = r.dataset
+        print(f"fault campaign {name}: {out / 'faults' / name / 'dataset.h5'}  (aircraft {','.join(map(str, r.units))} "
+              f"flown, {r.timings['flights_flown']} flights, failed: {f.attrs['failed_aircraft'] or 'none'}; "
+              f"simulate {r.timings['simulate_s']:.1f} s)")
     print(f"checkpoints: {out / 'checkpoints'}" if cfg.checkpoint_every else "checkpoints: none (checkpoint_every = 0)")
     t = res.timings
     print(f"time: compile {t['compile_s']:.1f} s, simulate {t['simulate_s']:.1f} s, checkpoints {t['checkpoint_s']:.1f} s, "

@@ -37,22 +37,41 @@ others fly on. Chunks run until every faulty aircraft has failed or ``max_flight
 the flights per aircraft vary: a failed aircraft's life ends at its failure flight, the others'
 at the end of the campaign (right-censored, `ehsa_jax.fleet.dataset`).
 
+**Faulty aircraft alone** (``controls = false`` per fault campaign). Every computation is per
+aircraft, so a fault campaign may fly only its faulty aircraft: the fleet, the state (keys) and the
+fault models are sampled for the whole fleet and then restricted to them, so each flies exactly its
+flights of the full campaign, and its healthy controls' records are the healthy campaign's (same
+seed, fleet and flights). The dataset keeps the fleet's aircraft numbers (``unit``) and lists them
+(``units_flown``). What it costs: the controls' records after the healthy campaign's last flight
+are not simulated; and the float features of the faulty aircraft equal those of the full-fleet
+batch only to float32 round-off (XLA vectorises another batch size otherwise: window means of W
+within 1 ulp, features within 5e-3 of their column scale, tests/test_fleet.py), while ids, flights,
+usage and fault states are bit-identical. A campaign's ``chunk`` (default ``campaign.chunk``)
+keeps the batches large with fewer aircraft (3 aircraft × 30 flights × 8 windows = 720 windows per
+batch against 10 × 10 × 8 for the healthy fleet).
+
 **Reduced schedule** (per fault campaign, ``window_every`` N, ``check_every`` M,
 ``dense_above_pct`` p). A rod-end life is 1,600–4,000 flights of 5 h, and the paper observes the
 backlash only in the on-ground checks, so the long healthy part of a life need not be flown at full
 record density. While no faulty active aircraft has a fault above p % of its critical size (status
 at the start of the chunk), a chunk is *sparse*: in-flight windows only on flights with
-``flight mod N = 0`` and checks only on ``flight mod M = 0`` (N and M divide ``chunk``); once one
-fault passes p %, every chunk is *dense* (windows and checks on every flight). The whole fleet flies
-the same schedule (the aircraft fly in step). Records not flown are flagged (``has_w`` / ``has_c``)
+``flight mod N = 0`` and checks only on ``flight mod M = 0`` (N and M divide the campaign's
+chunk); once one fault passes p %, every chunk is *dense* (windows and checks on every flight). The
+whole fleet flies the same schedule (the aircraft fly in step). Records not flown are flagged (``has_w`` / ``has_c``)
 and absent from the dataset; its flight table marks which flights have windows and checks.
 **What it costs**: in the sparse part, 1/N of the in-flight feature points and 1/M of the check
 points (fewer points for baselines, trends and prognosis before p %: a detector that needs in-flight
 features sees the fault later, by up to N flights, if it would have crossed its threshold before
-p %); nothing after p %. What it saves: with the paper's records (140 s of checks + 80 s of windows
-per flight), N = 20, M = 1 simulates 144 s instead of 220 s per sparse flight (−35 %), N = 20,
-M = 2 74 s (−66 %). The decision depends only on the checkpointed state, so a resumed run takes the
-same schedule.
+p %); nothing after p %. What it saves: with the paper's records (142 s of checks + 84 s of windows
+per flight, warm-ups included), N = 20, M = 1 simulates 146 s instead of 226 s per sparse flight
+(−35 %), N = 20, M = 4 40 s (−82 %), N = 40, M = 20 9 s (−96 %). A p just above 0 (0.01 %) makes
+the flights before the onset sparse and every flight after it dense: those flights are the healthy
+campaign's flights of the same aircraft (see "Faulty aircraft alone"), and the chunk that holds
+the onset stays sparse (the decision is taken at its start). p = 100 keeps a whole life sparse.
+A sparse flight still pays the usage/fault phase in full (measured ~0.43 s per aircraft-flight of
+5 h here, 1.29 s per flight of 3 aircraft: about 40 % of a dense chunk of the paper's records), so
+the schedule bounds a campaign's cost at that phase, not at zero.
+The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
 (split once per flight, never reused) and the fleet key, both from ``seed``; the fault models are
@@ -67,8 +86,18 @@ boundary with the same chunk shapes, so its dataset is bit-identical to an unint
 
 **Devices.** With several devices (GPUs, or host devices from
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``) the aircraft axis is sharded over a
-`ehsa_jax.sharding.batch_mesh` (the largest number of devices that divides the fleet); every
-computation is per aircraft, so the sharded campaign equals the unsharded one.
+`ehsa_jax.sharding.batch_mesh` (the largest number of devices that divides the aircraft flown);
+where no device count above one divides them (3 faulty aircraft on 2 devices), the aircraft are
+replicated on every device and the flattened record batches (aircraft × flights × records) are
+sharded instead. Every computation is per aircraft or per record, so the sharded campaign equals
+the unsharded one (to float32 round-off in the features, tests/test_fleet.py).
+
+**Solver.** ``campaign.solver`` and ``campaign.dt_s`` choose the integration of the windows and
+checks (`ehsa_jax.simulate.simulate_batch`; default Heun at 1e-4 s). ``"etd_heun"`` at 2e-4 s
+takes half the vector-field evaluations per tick; tests/test_fleet.py checks that every X_s
+feature of check and window records under it stays within 0.2 of its sensor-noise standard
+deviation of Heun at 1e-4 s (same inputs and noise keys). Measured on a dense chunk of a fault
+campaign (3 aircraft × 30 flights of the paper, 2 CPU devices): 91.7 s against 93.5 s, ~2 %.
 """
 
 from __future__ import annotations
@@ -309,11 +338,14 @@ def with_warmup(inputs: PairInputs, n_warm: int) -> PairInputs:
 
 
 def _constrain(tree, mesh):
-    """Shard the leading axis of every array of ``tree`` over ``mesh`` (no-op without a mesh)."""
+    """Shard the leading axis of every array of ``tree`` over ``mesh`` (no-op without a mesh; an
+    axis the mesh does not divide is left to the compiler)."""
     if mesh is None:
         return tree
 
     def c(a):
+        if a.ndim == 0 or a.shape[0] % mesh.devices.size:
+            return a
         return jax.lax.with_sharding_constraint(a, NamedSharding(mesh, PartitionSpec("batch", *([None] * (a.ndim - 1)))))
 
     return jax.tree.map(c, tree)
@@ -328,7 +360,8 @@ def _simulate_records(params, inputs, keys, segments, cfg: CampaignConfig, mesh)
     """Simulate a flattened batch of records and return their `Moments` and failure flags."""
     n_warm = round(cfg.warmup_s * cfg.scenario.windows.rate_hz)
     params, inputs, keys = _constrain((params, with_warmup(inputs, n_warm), keys), mesh)
-    res = simulate_batch(params, inputs, keys, record=False, acc=F.moments_accumulator(segments, cfg.jnp_dtype))
+    res = simulate_batch(params, inputs, keys, record=False, acc=F.moments_accumulator(segments, cfg.jnp_dtype),
+                         dt=cfg.dt_s, solver=cfg.solver)
     return res.acc, res.failed
 
 
@@ -451,30 +484,46 @@ class CampaignResult:
     name: str = "healthy"
     models: Any = None
     faults: dict = dataclasses.field(default_factory=dict)
+    units: np.ndarray | None = None  # aircraft numbers (1-based) of the leading axis of state and results
 
 
-def campaign_mesh(cfg: CampaignConfig):
-    """The mesh the aircraft axis is sharded over: the largest device count dividing the fleet
-    (None for one device, or when ``cfg.shard`` is false)."""
+def campaign_mesh(cfg: CampaignConfig, n_aircraft: int | None = None):
+    """The mesh a campaign of ``n_aircraft`` (default the fleet) is sharded over (None for one
+    device, or when ``cfg.shard`` is false): the largest device count dividing the aircraft, whose
+    axis is then sharded; where that is one device (3 aircraft on 2 devices), every device, with the
+    aircraft replicated and the flattened record batches sharded (`_constrain`)."""
     n = jax.device_count()
+    n_aircraft = cfg.aircraft if n_aircraft is None else n_aircraft
     if not cfg.shard or n < 2:
         return None
-    d = max(k for k in range(1, n + 1) if cfg.aircraft % k == 0)
-    return None if d < 2 else batch_mesh(jax.devices()[:d])
+    d = max(k for k in range(1, n + 1) if n_aircraft % k == 0)
+    return batch_mesh(jax.devices()[:d] if d > 1 else jax.devices())
 
 
 def _place(tree, n_aircraft: int, mesh):
-    """Shard leaves with a leading aircraft axis over ``mesh``, replicate the others."""
+    """Shard leaves with a leading aircraft axis over ``mesh`` (when it divides them), replicate the
+    others."""
     if mesh is None:
         dev = jax.devices()[0]
         return jax.tree.map(lambda a: jax.device_put(a, dev), tree)
 
     def put(a):
-        if a.ndim >= 1 and a.shape[0] == n_aircraft:
+        if a.ndim >= 1 and a.shape[0] == n_aircraft and n_aircraft % mesh.devices.size == 0:
             return jax.device_put(a, NamedSharding(mesh, PartitionSpec("batch", *([None] * (a.ndim - 1)))))
         return jax.device_put(a, NamedSharding(mesh, PartitionSpec()))
 
     return jax.tree.map(put, tree)
+
+
+def subset_aircraft(tree, members, n_aircraft: int):
+    """The aircraft ``members`` (0-based indices) of every leaf with a leading aircraft axis of
+    length ``n_aircraft``; other leaves (the flight index) unchanged."""
+    idx = np.asarray(members)
+
+    def take(a):
+        return a[idx] if getattr(a, "ndim", 0) >= 1 and a.shape[0] == n_aircraft else a
+
+    return jax.tree.map(take, tree)
 
 
 def initial(cfg: CampaignConfig, nominal: PairParams, faults=None) -> tuple[PairParams, FleetState]:
@@ -601,12 +650,21 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     faulty = np.zeros((cfg.aircraft,), bool)
     if fc is not None:  # the aircraft that carry a fault: the campaign ends when all have failed
         faulty = np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
+    identity = _identity(cfg, fc)
+    cfg = dataclasses.replace(cfg, chunk=cfg.chunk_of(fc))
     stop = cap if stop_after is None else min(stop_after, cap)
     if stop % cfg.chunk:
         raise ValueError(f"stop_after = {stop_after} must be a multiple of chunk = {cfg.chunk}")
-    mesh = campaign_mesh(cfg)
     fleet, state = initial(cfg, nominal, faults0)
-    fleet, models, state = _place((fleet, models, state), cfg.aircraft, mesh)
+    # The aircraft flown: the whole fleet, or the faulty ones alone (controls = false), each with
+    # its own parameters, keys and fault models, so that its flights are those of the full fleet.
+    members = np.arange(cfg.aircraft) if fc is None or fc.controls else np.flatnonzero(faulty)
+    if len(members) < cfg.aircraft:
+        fleet, models, state = subset_aircraft((fleet, models, state), members, cfg.aircraft)
+        faulty = faulty[members]
+    n_a = len(members)
+    mesh = campaign_mesh(cfg, n_a)
+    fleet, models, state = _place((fleet, models, state), n_a, mesh)
     sparse = None
     if fc is not None and (fc.window_every > 1 or fc.check_every > 1):
         sparse = (tuple(range(0, cfg.chunk, fc.window_every)), tuple(range(0, cfg.chunk, fc.check_every)))
@@ -618,7 +676,6 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     done = 0
     ckpt = None if out is None else out / "checkpoints"
     meta = None if out is None else out / "campaign.json"
-    identity = _identity(cfg, fc)
     if ckpt is not None and resume and io.all_steps(ckpt):
         # Everything that can be wrong with the folder is found here, before compiling.
         saved = _read_meta(meta)
@@ -636,7 +693,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
         done, got, skipped = io.restore_latest_intact(ckpt, like_at, check=check)
         for s_bad, why in skipped:
             print(f"warning: {ckpt}: checkpoint step {s_bad} is damaged ({why}); resuming from step {done}", flush=True)
-        state, fleet, models = _place((got["state"], got["fleet"], got.get("models")), cfg.aircraft, mesh)
+        state, fleet, models = _place((got["state"], got["fleet"], got.get("models")), n_a, mesh)
         parts = [jax.tree.map(np.asarray, got["results"])]
         timings["resumed_from"] = done
         timings["damaged_steps"] = [s_bad for s_bad, _ in skipped]
@@ -658,8 +715,8 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
         hot = (np.max(pct, axis=(1, 2)) >= fc.dense_above_pct) & np.asarray(st.active) & faulty
         return bool(np.any(hot))
 
-    bar = tqdm(total=cap, initial=done, unit="flight", desc=f"{name}: fleet of {cfg.aircraft}", disable=not progress,
-               leave=True)
+    bar = tqdm(total=cap, initial=done, unit="flight", desc=f"{name}: {n_a} of {cfg.aircraft} aircraft",
+               disable=not progress, leave=True)
     while done < stop and not finished(state):
         is_dense = dense(state)
         fn = fn_dense if is_dense else chunk_function(cfg, laws, mesh, *sparse)
@@ -676,7 +733,8 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
         done += cfg.chunk
         bar.update(cfg.chunk)
         last = done >= cap or finished(state)
-        if ckpt is not None and cfg.checkpoint_every and (done % cfg.checkpoint_every == 0 or last):
+        every = cfg.checkpoint_every  # a checkpoint at the first chunk boundary at or past each multiple
+        if ckpt is not None and every and (done // every > (done - cfg.chunk) // every or last):
             t0 = time.perf_counter()
             parts = [_concat(parts)]
             io.save_checkpoint(ckpt, done, _payload(state, fleet, models, parts[0]), keep=cfg.checkpoint_keep)
@@ -685,15 +743,18 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     results = _concat(parts) if parts else _zeros_like_results(out_info, 0)
     complete = done >= cap or finished(state)
     t0 = time.perf_counter()
-    ds = build_dataset(cfg, results, fleet, campaign=fc, faulty=faulty) if complete else None
+    ds = build_dataset(cfg, results, fleet, campaign=fc, faulty=faulty, units=members + 1) if complete else None
     timings["dataset_s"] = time.perf_counter() - t0
     if ds is not None and out is not None and write:
         t0 = time.perf_counter()
         out.mkdir(parents=True, exist_ok=True)
         io.write_dataset(out / "dataset.h5", ds)
         timings["write_s"] = time.perf_counter() - t0
+    timings["aircraft_flown"] = n_a
+    timings["flights_flown"] = int(done)
     return CampaignResult(dataset=ds, state=state, fleet=fleet, results=results, timings=timings,
-                          n_devices=1 if mesh is None else mesh.devices.size, name=name, models=models)
+                          n_devices=1 if mesh is None else mesh.devices.size, name=name, models=models,
+                          units=members + 1)
 
 
 def _payload(state, fleet, models, results) -> dict:

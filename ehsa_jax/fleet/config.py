@@ -13,7 +13,10 @@ Layout (``configs/paper.toml``, ``configs/quick.toml``)::
     warmup_s = 0.5               # settling before each window / check, not recorded [s]
     test_aircraft = [9, 10]      # aircraft (1-based) of the dataset's test split
     gust_exceedance_n = 2000.0   # |F_d| level whose up-crossings count as gust exceedances [N]
-    shard = true                 # spread the aircraft over all devices (jax.sharding)
+    shard = true                 # spread the aircraft (or the records) over all devices (jax.sharding)
+    solver = "heun"              # integration scheme of the windows and checks (ehsa_jax.simulate:
+    dt_s = 1.0e-4                # "heun", "etd_heun", "rk4") and its largest step [s]; "etd_heun" at
+                                 # 2e-4 s: half the vector-field evaluations (docs/design.md "Scale")
     tolerances = "tolerances.toml"  # optional: production tolerance bands the fleet is drawn from,
                                  # relative to this file (default: the shipped configs/tolerances.toml,
                                  # ehsa_jax.tolerances)
@@ -33,6 +36,10 @@ Layout (``configs/paper.toml``, ``configs/quick.toml``)::
     window_every = 20            # reduced schedule (ehsa_jax.fleet.campaign): windows every N-th flight
     check_every = 1              # and checks every M-th (N, M divide chunk) while every fault is
     dense_above_pct = 10.0       # below this % of critical; every flight after
+    controls = false             # false: fly only the faulty aircraft (the healthy controls' records
+                                 # are the healthy campaign's: same seed, fleet and flights); default true
+    chunk = 30                   # flights per chunk of this campaign (default campaign.chunk): fewer
+                                 # aircraft, longer chunks, the same batch size
 
 Every value is checked here; errors are `ehsa_jax.config.ConfigError` naming the key path, the
 value and what is allowed.
@@ -76,12 +83,14 @@ class FaultCampaign:
     window_every: int = 1
     check_every: int = 1
     dense_above_pct: float = 0.0  # [% of critical]
+    controls: bool = True  # fly the healthy controls too (false: the faulty aircraft only)
+    chunk: int = 0  # flights per chunk (0: the campaign's chunk)
 
     def identity(self) -> dict:
         """What names this campaign in ``campaign.json`` (with the whole configuration)."""
         return dict(name=self.name, modes=list(self.modes), max_flights=self.max_flights,
                     window_every=self.window_every, check_every=self.check_every,
-                    dense_above_pct=self.dense_above_pct)
+                    dense_above_pct=self.dense_above_pct, controls=self.controls, chunk=self.chunk)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +113,8 @@ class CampaignConfig:
     source: str = ""  # the configuration as JSON (dataset attribute)
     faults: tuple[FaultCampaign, ...] = ()
     checkpoint_keep: int = 3  # newest checkpoints kept (older ones are deleted)
+    solver: str = "heun"  # integration scheme of the records (ehsa_jax.simulate.SOLVERS)
+    dt_s: float = 1.0e-4  # largest integration step of the records [s]
 
     @property
     def jnp_dtype(self):
@@ -113,6 +124,10 @@ class CampaignConfig:
     def n_chunks(self) -> int:
         return self.flights // self.chunk
 
+    def chunk_of(self, fc: "FaultCampaign | None") -> int:
+        """Flights per chunk of fault campaign ``fc`` (its own ``chunk``, else ``chunk``; None: healthy)."""
+        return self.chunk if fc is None or not fc.chunk else fc.chunk
+
     def replace(self, **kw) -> "CampaignConfig":
         """A copy with some fields replaced (validated again where it matters: `validate_campaign`)."""
         return validate_campaign(dataclasses.replace(self, **kw))
@@ -120,9 +135,11 @@ class CampaignConfig:
 
 _INT = dict(aircraft=(1, 100000), flights=(1, 100000), seed=(0, 2**31 - 1), chunk=(1, 10000),
             checkpoint_every=(0, 100000))
-_FLOAT = dict(warmup_s=(0.0, 10.0), gust_exceedance_n=(0.0, 1e7))
-_KEYS = {"pair", "dtype", "test_aircraft", "shard", "checkpoint_keep", "tolerances", *_INT, *_FLOAT}
-_FC_KEYS = {"name", "modes", "max_flights", "window_every", "check_every", "dense_above_pct"}
+_FLOAT = dict(warmup_s=(0.0, 10.0), gust_exceedance_n=(0.0, 1e7), dt_s=(1.0e-6, 1.0e-3))
+_KEYS = {"pair", "dtype", "test_aircraft", "shard", "checkpoint_keep", "tolerances", "solver", *_INT, *_FLOAT}
+_FC_KEYS = {"name", "modes", "max_flights", "window_every", "check_every", "dense_above_pct", "controls", "chunk"}
+CAMPAIGN_SOLVERS = ("heun", "etd_heun", "rk4")
+"""Schemes a campaign may integrate its records with (`ehsa_jax.simulate.SOLVERS` less the reference)."""
 
 
 def _int(where: str, v, lo: int, hi: int) -> int:
@@ -189,8 +206,12 @@ def parse_fault_campaigns(table: Any, n_aircraft: int) -> tuple[FaultCampaign, .
         dp = e.get("dense_above_pct", 0.0)
         if isinstance(dp, bool) or not isinstance(dp, (int, float)) or not math.isfinite(dp) or not 0.0 <= dp <= 100.0:
             raise ConfigError(f"{w}.dense_above_pct = {dp!r}: expected a finite number in [0, 100] (% of critical)")
+        controls = e.get("controls", True)
+        if not isinstance(controls, bool):
+            raise ConfigError(f"{w}.controls = {controls!r}: expected true or false")
+        chunk = _int(f"{w}.chunk", e.get("chunk", 0), 0, 10000)
         out.append(FaultCampaign(name=name, modes=tuple(modes), max_flights=mf, spec=spec, window_every=we,
-                                 check_every=ce, dense_above_pct=float(dp)))
+                                 check_every=ce, dense_above_pct=float(dp), controls=controls, chunk=chunk))
     return tuple(out)
 
 
@@ -217,13 +238,16 @@ def validate_campaign(c: CampaignConfig) -> CampaignConfig:
         raise ConfigError(f"{w}.dtype = {c.dtype!r} is not allowed; allowed: {', '.join(DTYPES)}")
     if c.checkpoint_keep < 1:
         raise ConfigError(f"{w}.checkpoint_keep = {c.checkpoint_keep} must be at least 1")
+    if c.solver not in CAMPAIGN_SOLVERS:
+        raise ConfigError(f"{w}.solver = {c.solver!r} is not allowed; allowed: {', '.join(CAMPAIGN_SOLVERS)}")
     for fc in c.faults:
         f = f"faults.campaign[{fc.name}]"
-        if fc.max_flights % c.chunk:
-            raise ConfigError(f"{f}.max_flights = {fc.max_flights} is not a multiple of {w}.chunk = {c.chunk}")
+        chunk, where = (fc.chunk, f"{f}.chunk") if fc.chunk else (c.chunk, f"{w}.chunk")
+        if fc.max_flights % chunk:
+            raise ConfigError(f"{f}.max_flights = {fc.max_flights} is not a multiple of {where} = {chunk}")
         for k in ("window_every", "check_every"):
-            if c.chunk % getattr(fc, k):
-                raise ConfigError(f"{f}.{k} = {getattr(fc, k)} must divide {w}.chunk = {c.chunk} "
+            if chunk % getattr(fc, k):
+                raise ConfigError(f"{f}.{k} = {getattr(fc, k)} must divide {where} = {chunk} "
                                   "(the reduced chunk has the same slots in every chunk)")
     return c
 
@@ -258,7 +282,7 @@ def parse_campaign(doc: dict[str, Any], base_dir: Path, *, where: str = "") -> t
         if not lo <= v <= hi:
             raise ConfigError(f"campaign.{k} = {v} is out of range [{lo}, {hi}]")
         vals[k] = v
-    defaults = dict(warmup_s=0.5, gust_exceedance_n=2000.0)
+    defaults = dict(warmup_s=0.5, gust_exceedance_n=2000.0, dt_s=1.0e-4)
     for k, (lo, hi) in _FLOAT.items():
         v = camp.get(k, defaults[k])
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -289,11 +313,14 @@ def parse_campaign(doc: dict[str, Any], base_dir: Path, *, where: str = "") -> t
     except ValueError as err:
         raise ConfigError(str(err)) from None
     keep = _int("campaign.checkpoint_keep", camp.get("checkpoint_keep", 3), 1, 1000)
+    solver = camp.get("solver", "heun")
+    if not isinstance(solver, str) or solver not in CAMPAIGN_SOLVERS:
+        raise ConfigError(f"campaign.solver = {solver!r} is not allowed; allowed: {', '.join(CAMPAIGN_SOLVERS)}")
     fault_campaigns = parse_fault_campaigns(doc.get("faults", {}), vals["aircraft"])
     cfg = CampaignConfig(
         pair=str(pair_path), dtype=dtype, shard=shard, test_aircraft=tuple(test), spreads=spreads, scenario=scen,
         source=json.dumps(doc, sort_keys=True, default=str), faults=fault_campaigns,
-        checkpoint_keep=keep, **vals,
+        checkpoint_keep=keep, solver=solver, **vals,
     )
     return validate_campaign(cfg), nominal
 

@@ -118,10 +118,13 @@ def _null_bias_checks(meas, m):
     return (n1[..., None] * i1 + n2[..., None] * i2) / np.maximum(w, 1.0)
 
 
-def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=None, faulty=None) -> io.Dataset:
+def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=None, faulty=None,
+                  units=None) -> io.Dataset:
     """Assemble the `ehsa_jax.io.Dataset` (module doc) from a campaign's host results (leaves
     ``(A, F, ...)``, `ehsa_jax.fleet.run_chunk`); ``campaign``: its `FaultCampaign` (None: healthy);
-    ``faulty``: ``(A,)`` bool, the aircraft that carry a fault (dataset attribute)."""
+    ``faulty``: ``(A,)`` bool, the aircraft that carry a fault (dataset attribute); ``units``:
+    ``(A,)`` the aircraft numbers (1-based) of the results' rows (default 1..A; a campaign that flies
+    part of the fleet keeps the fleet's numbers)."""
     r = results
     n_a, n_f = r["t_w"].shape[:2]
     k = r["t_w"].shape[2]
@@ -146,7 +149,7 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
     pct = r["size_pct"].astype(dtype)
     T = np.broadcast_to(np.concatenate([faults, pct], -1)[:, :, None], shape + (2 * faults.shape[-1],))
     flight = np.asarray(r["flight"]).astype(np.int64)
-    unit = np.arange(1, n_a + 1)
+    unit = np.arange(1, n_a + 1) if units is None else np.asarray(units, np.int64)
     act_idx = np.arange(2)
     cfg_idx = np.arange(4)
     # active actuator and lane of each record
@@ -214,6 +217,8 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
     cols["failed_windows"] = np.sum(r["failed_w"], axis=-1)
     cols["failed_checks"] = np.sum(r["failed_c"], axis=-1)
     flights = io.flight_table(cols, test_units=cfg.test_aircraft)
+    flights["unit"] = np.repeat(unit, n_f)
+    flights["split"] = np.isin(flights["unit"], np.asarray(cfg.test_aircraft)).astype(np.int64)
     flown = np.asarray(r["active"], bool).reshape(-1)
     flights = {kk: v[flown] for kk, v in flights.items()}
     attrs = dict(config=cfg.source, seed=int(cfg.seed), aircraft=int(cfg.aircraft), flights=int(n_f),
@@ -221,11 +226,12 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
                  generator="ehsa_jax.fleet", campaign="healthy" if campaign is None else campaign.name,
                  rul="flight hours to failure; censored rows: to the end of observation",
                  flight_class_bounds_h=",".join(str(x) for x in FC_BOUNDS_H),
-                 failed_aircraft=",".join(str(u + 1) for u in np.flatnonzero(rul["fail_flight"] >= 0)))
+                 failed_aircraft=",".join(str(unit[u]) for u in np.flatnonzero(rul["fail_flight"] >= 0)))
     if campaign is not None:
-        attrs.update(fault_modes=",".join(campaign.modes), faulty_aircraft=",".join(str(u + 1) for u in np.flatnonzero(np.asarray(faulty if faulty is not None else [], bool))),
+        attrs.update(fault_modes=",".join(campaign.modes), faulty_aircraft=",".join(str(unit[u]) for u in np.flatnonzero(np.asarray(faulty if faulty is not None else [], bool))),
                      max_flights=int(campaign.max_flights), window_every=int(campaign.window_every),
-                     check_every=int(campaign.check_every), dense_above_pct=float(campaign.dense_above_pct))
+                     check_every=int(campaign.check_every), dense_above_pct=float(campaign.dense_above_pct),
+                     controls=bool(campaign.controls), units_flown=",".join(str(u) for u in unit))
     return io.make_dataset(rows(W), rows(xs), rows(xv), rows(T), rows(Y), rows(A), test_units=cfg.test_aircraft,
                            X_s_var=X_S_VARS, X_v_var=F.VIRTUAL_FEATURES, T_var=io.T_VARS + pct_vars(), A_var=A_VARS,
                            flights=flights, attrs=attrs)
