@@ -117,10 +117,14 @@ def run(quick: bool = False) -> list[dict]:
     return recs
 
 
-def failure_schedule(cfg, nominal, fc, laws=None, block: int = 40):
+def failure_schedule(cfg, nominal, fc, laws=None, block: int = 40, max_scan: int = 400):
     """The usage/fault phase of fault campaign ``fc`` alone (no record simulated), flown until its
-    faulty aircraft have all failed or ``fc.max_flights``: each one's failure flight (-1: none) and
-    the campaign's flights and dense/sparse chunk counts under its schedule; wall time of the phase."""
+    faulty aircraft have all failed, ``fc.max_flights`` or ``max_scan`` flights: each one's failure
+    flight and the campaign's flights and dense/sparse chunk counts under its schedule; wall time of
+    the phase. An aircraft still flying after ``max_scan`` flights gets its failure flight by linear
+    extrapolation of its fault size (% of critical) over the second half of the scan (``extrapolated``;
+    the rod-end wear grows about linearly with the flights), and its later chunks are counted with
+    the schedule of the last chunk scanned."""
     import jax.numpy as jnp
 
     from ehsa_jax.fleet import campaign as CMP
@@ -147,7 +151,7 @@ def failure_schedule(cfg, nominal, fc, laws=None, block: int = 40):
 
     t0 = time.perf_counter()
     pct, failed = [], []
-    while len(pct) * block < fc.max_flights:
+    while len(pct) * block < min(fc.max_flights, max_scan):
         st, (p, f) = fly(models, st)
         pct.append(np.asarray(p))
         failed.append(np.asarray(f))
@@ -158,19 +162,35 @@ def failure_schedule(cfg, nominal, fc, laws=None, block: int = 40):
     fail = np.where(failed.any(axis=0), np.argmax(failed, axis=0), -1)
     chunk = cfg.chunk_of(fc)
     ok = faulty[members]
+    extrapolated = []
+    n = len(pct)
+    for a in np.flatnonzero(ok & (fail < 0)):
+        h = n // 2
+        slope = (pct[-1, a] - pct[h, a]) / max(n - 1 - h, 1)  # % of critical per flight
+        limit = 100.0 * laws_failure_fraction(fc)
+        fail[a] = n - 1 + int(np.ceil((limit - pct[-1, a]) / slope)) if slope > 0 else fc.max_flights
+        fail[a] = min(fail[a], fc.max_flights - 1)
+        extrapolated.append(int(members[a] + 1))
     last = int(np.max(np.where(fail[ok] >= 0, fail[ok], fc.max_flights - 1)))
     flights = min(fc.max_flights, (last // chunk + 1) * chunk)
     sparse_sched = fc.window_every > 1 or fc.check_every > 1
     dense = sparse = 0
     for c0 in range(0, flights, chunk):
         alive = ok & ((fail < 0) | (fail >= c0))
-        hot = bool(np.any(pct[min(c0, len(pct) - 1)][alive] >= fc.dense_above_pct)) if c0 < len(pct) else True
+        hot = bool(np.any(pct[min(c0, n - 1)][alive] >= fc.dense_above_pct))
         if sparse_sched and not hot:
             sparse += 1
         else:
             dense += 1
     return dict(units=(members + 1).tolist(), fail_flight=fail[ok].tolist(), flights=flights, dense_chunks=dense,
-                sparse_chunks=sparse, usage_phase_s=wall, scanned=len(pct))
+                sparse_chunks=sparse, usage_phase_s=wall, scanned=n, extrapolated=extrapolated)
+
+
+def laws_failure_fraction(fc) -> float:
+    """The failure fraction of ``fc``'s (first) mode: failure at this fraction of the critical size."""
+    from ehsa_jax.faults.models import CLASSES
+
+    return float(CLASSES[fc.modes[0]].failure_fraction)
 
 
 def fault_campaigns(healthy_wall_s: float | None = None) -> list[dict]:
@@ -186,7 +206,7 @@ def fault_campaigns(healthy_wall_s: float | None = None) -> list[dict]:
                 continue
             one = dataclasses.replace(fc, dense_above_pct=p, window_every=fc.window_every if p else 1,
                                       check_every=fc.check_every if p else 1)
-            c = dataclasses.replace(cfg, faults=(one,))
+            c = dataclasses.replace(cfg, faults=(one,))  # (its fault models drawn with index 0: timing only)
             res = fleet.run_campaign(c, nominal, None, progress=False, campaign=fc.name, stop_after=chunk)
             times[kind] = (res.timings["compile_s"], res.timings["chunk_wall_s"][0], res.n_devices,
                            res.timings["aircraft_flown"])
@@ -199,7 +219,8 @@ def fault_campaigns(healthy_wall_s: float | None = None) -> list[dict]:
                          chunk=chunk, dense_chunks=sch["dense_chunks"], sparse_chunks=sch["sparse_chunks"],
                          dense_chunk_s=times.get("dense", (0, None))[1], sparse_chunk_s=times.get("sparse", (0, None))[1],
                          compile_s=compile_s, fail_flight=sch["fail_flight"], units=sch["units"],
-                         solver=cfg.solver, dt_s=cfg.dt_s, usage_phase_only_s=sch["usage_phase_s"]))
+                         solver=cfg.solver, dt_s=cfg.dt_s, usage_phase_only_s=sch["usage_phase_s"],
+                         usage_flights_scanned=sch["scanned"], fail_flight_extrapolated_units=sch["extrapolated"]))
     if healthy_wall_s is not None:
         recs.append(_rec("full_campaign_wall_s", healthy_wall_s + total, "s", extrapolated=True,
                          note="healthy campaign + the four fault campaigns (projected from measured chunks)"))
