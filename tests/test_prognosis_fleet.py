@@ -1,0 +1,195 @@
+"""Prognosis of a fault case on run-to-failure trajectories (ehsa_jax.prognosis.fleet).
+
+Synthetic fleet: y = a exp(b (t - t0)) + noise for t >= t0 (0 before), scattered a, b, onsets;
+failure when the noise-free feature reaches H, so the true RUL is known in closed form:
+t_EoL = t0 + ln(H / a) / b.
+"""
+
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ehsa_jax import degradation as DG
+from ehsa_jax.prognosis import fleet as FL
+
+H = 1.0
+SIGMA = 0.005
+Y_DET = 0.05
+FAST = FL.PrognosisConfig(n_particles=128, sr_max_size=4, sr_max_core_size=4, pred_substeps=2)
+
+
+def synth(seed=0, n_units=3, sigma=SIGMA, y_det=Y_DET, dt=1.0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for u in range(n_units):
+        a = 0.01 * rng.uniform(0.7, 1.4)
+        b = rng.uniform(0.03, 0.045)
+        t0 = rng.uniform(50.0, 100.0)
+        t_eol = t0 + math.log(H / a) / b
+        t = np.arange(0.0, t_eol, dt)
+        clean = np.where(t >= t0, a * np.exp(b * (t - t0)), 0.0)
+        y = clean + sigma * rng.standard_normal(t.size)
+        # a detector firing when the noise-free feature passes y_det, at the next point
+        t_det = float(t[np.searchsorted(t, t0 + math.log(y_det / a) / b)])
+        out.append(FL.Trajectory(unit=10 + u, t_fh=t, y=y, t_detect_fh=t_det, t_eol_fh=float(t_eol), t_onset_fh=float(t0)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def trajs():
+    return synth(0)
+
+
+@pytest.fixture(scope="module")
+def case(trajs):
+    return FL.prognose_case(trajs, jax.random.key(3), FAST)
+
+
+def test_tree_trend_matches_the_interpreter():
+    # the direct jnp evaluation and the stack machine agree on every operator, pow's conventions included
+    rng = np.random.default_rng(1)
+    trees = [e for n, es in DG.enumerate_expressions(5).items() for e in es if DG.n_constants(e) > 0]
+    t = jnp.asarray(np.linspace(0.0, 50.0, 11))
+    for e in trees[:: max(1, len(trees) // 60)]:
+        th = jnp.asarray(rng.normal(size=DG.n_constants(e)))
+        a = FL.TreeTrend(e, 50.0)(t, th)
+        b = DG.ProgramTrend(tuple(DG.to_postfix(e)), 50.0)(t, th)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12, equal_nan=True, err_msg=str(e))
+    # offset: one more constant, added
+    e = ("mul", ("c",), ("exp", ("mul", ("c",), ("t",))))
+    th = jnp.asarray([0.5, 2.0, 0.25])
+    np.testing.assert_allclose(np.asarray(FL.TreeTrend(e, 10.0, offset=True)(t, th)),
+                               0.5 * np.exp(2.0 * np.asarray(t) / 10.0) + 0.25, rtol=1e-13)
+
+
+def test_hazard_zone_at_the_generating_failure_level(trajs):
+    for tr in trajs:
+        # the feature read at failure is the generating level, to within the noise of a 10-point line
+        assert FL.failure_feature(tr) == pytest.approx(H, abs=4 * SIGMA)
+    z = FL.hazard_zone(trajs)
+    mid = 0.5 * (float(z.lower) + float(z.upper))
+    assert mid == pytest.approx(H, abs=2 * SIGMA)
+    assert float(z.upper) - float(z.lower) < 4 * SIGMA
+    # the 50th percentile of a spread of failure levels, zone half-width half the interquartile range
+    shifted = [tr._replace(y=tr.y * s) for tr, s in zip(trajs, (0.8, 1.0, 1.3))]
+    v = np.array([FL.failure_feature(tr) for tr in shifted])
+    z = FL.hazard_zone(shifted)
+    q25, q50, q75 = np.percentile(v, [25, 50, 75])
+    assert 0.5 * (float(z.lower) + float(z.upper)) == pytest.approx(q50, rel=1e-12)
+    assert float(z.upper) - float(z.lower) == pytest.approx(q75 - q25, rel=1e-12)
+
+
+def test_predicted_rul_converges_to_the_truth(case, trajs):
+    assert len(case.units) == 3 and not case.skipped
+    for u, tr in zip(case.units, trajs):
+        assert u.unit == tr.unit
+        np.testing.assert_allclose(u.rul_true, tr.t_eol_fh - u.times, rtol=1e-12)
+        assert np.all(u.times >= tr.t_detect_fh) and np.all(u.times < tr.t_eol_fh)
+        m = u.metrics
+        # accurate on average, and within 20 % of the truth (alpha-lambda) late in life
+        assert m["ra_mean"] > 0.7, (u.unit, u.expression, m)
+        assert m["alpha_lambda"][-1] == 1.0, (u.unit, u.expression, m)
+        late = u.rul_true < 0.5 * u.rul_true[0]
+        err = np.abs(u.rul_mean[late] - u.rul_true[late]) / u.rul_true[0]
+        assert np.median(err) < 0.1, (u.unit, err)
+    agg = case.aggregate
+    assert agg["n_units"] == 3
+    assert agg["ra_mean"] == pytest.approx(np.mean([u.metrics["ra_mean"] for u in case.units]))
+    assert agg["alpha_lambda"]["0.75"] == 1.0
+    d = case.to_dict()
+    assert d["variants"]["alpha_lambda"]["alpha"] == 0.2 and d["variants"]["ph"]["variant"] == "from_then_on"
+    assert len(d["units"]) == 3 and isinstance(d["units"][0]["expression"], str)
+
+
+def test_deterministic_by_key(case, trajs):
+    again = FL.prognose_case(trajs, jax.random.key(3), FAST)
+    for a, b in zip(case.units, again.units):
+        np.testing.assert_array_equal(a.samples, b.samples)
+        np.testing.assert_array_equal(a.weights, b.weights)
+        assert a.expression == b.expression and a.metrics == b.metrics
+    assert case.aggregate == again.aggregate
+
+
+def test_predicted_unit_truth_and_future_are_never_read(trajs):
+    unit, train = trajs[0], trajs[1:]
+    key = jax.random.key(8)
+    fronts = FL._sr_fronts(train, jax.random.key(9), FAST)
+    ref = FL.prognose_unit(unit, train, key, FAST, fronts=fronts)
+    # its end of life and onset: the predictions are unchanged (the scoring rows may not be)
+    moved = unit._replace(t_eol_fh=unit.t_eol_fh + 40.0, t_onset_fh=float("nan"))
+    other = FL.prognose_unit(moved, train, key, FAST, fronts=fronts)
+    n = ref.times.size
+    np.testing.assert_array_equal(other.times[:n], ref.times)
+    np.testing.assert_array_equal(other.samples[:n], ref.samples)
+    np.testing.assert_array_equal(other.rul_mean[:n], ref.rul_mean)
+    # its future: cutting the series after a row leaves every earlier prediction as it was
+    cut = int(np.flatnonzero(unit.t_fh >= ref.times[n // 2])[0]) + 1
+    short = unit._replace(t_fh=unit.t_fh[:cut], y=unit.y[:cut])
+    part = FL.prognose_unit(short, train, key, FAST, fronts=fronts)
+    k = part.times.size
+    assert 0 < k < n
+    np.testing.assert_allclose(part.samples, ref.samples[:k], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(part.rul_mean, ref.rul_mean[:k], rtol=1e-12, atol=1e-9)
+    # while a changed training trajectory does change them
+    train2 = [train[0]._replace(y=train[0].y * 1.2), train[1]]
+    changed = FL.prognose_unit(unit, train2, key, FAST, fronts=fronts)
+    assert not np.allclose(changed.rul_mean, ref.rul_mean)
+
+
+def test_bad_input_names_the_field(trajs):
+    t = trajs[1].t_fh.copy()
+    t[5] = t[4]
+    with pytest.raises(ValueError, match=r"trajs\[1\].*t_fh must be strictly increasing"):
+        FL.prognose_case([trajs[0], trajs[1]._replace(t_fh=t), trajs[2]], jax.random.key(0), FAST)
+    y = trajs[2].y.copy()
+    y[7] = np.nan
+    with pytest.raises(ValueError, match=r"trajs\[2\].*y must be finite.*y\[7\] = nan"):
+        FL.prognose_case([trajs[0], trajs[1], trajs[2]._replace(y=y)], jax.random.key(0), FAST)
+    with pytest.raises(ValueError, match=r"trajs must hold at least 3"):
+        FL.prognose_case(trajs[:2], jax.random.key(0), FAST)
+    with pytest.raises(ValueError, match=r"train must hold at least 2"):
+        FL.hazard_zone(trajs[:1])
+    with pytest.raises(ValueError, match=r"train must hold at least 2"):
+        FL.prognose_unit(trajs[0], trajs[1:2], jax.random.key(0), FAST)
+    with pytest.raises(ValueError, match=r"t_eol_fh must be finite"):
+        FL.hazard_zone([trajs[0], trajs[1]._replace(t_eol_fh=float("nan"))])
+    with pytest.raises(ValueError, match=r"only a detected unit"):
+        FL.prognose_unit(trajs[0]._replace(t_detect_fh=float("nan")), trajs[1:], jax.random.key(0), FAST)
+    with pytest.raises(ValueError, match=r"PrognosisConfig: alpha must be in \(0, 1\), got 1.5"):
+        FL.PrognosisConfig(alpha=1.5)
+    with pytest.raises(ValueError, match=r"PrognosisConfig: n_particles"):
+        FL.PrognosisConfig(n_particles=0)
+    with pytest.raises(ValueError, match=r"PrognosisConfig: resampling"):
+        FL.PrognosisConfig(resampling="bogus")
+
+
+def test_undetected_unit_trains_but_is_not_predicted(trajs):
+    # an undetected trajectory is aligned at its onset for training and listed as skipped
+    t4 = synth(1, n_units=4)
+    t4[3] = t4[3]._replace(t_detect_fh=float("nan"))
+    res = FL.prognose_case(t4[1:], jax.random.key(1), FAST)
+    assert [u.unit for u in res.units] == [11, 12]
+    assert res.skipped == [(13, "never detected")]
+    assert res.aggregate["n_units"] == 2
+
+
+def test_case_plots(case, tmp_path):
+    from ehsa_jax.plots import prognosis as PLP
+
+    p = PLP.plot_case_alpha_lambda(case, str(tmp_path / "al.png"))
+    assert os.path.getsize(p) > 1000
+    p = PLP.plot_case_prognosis(case, str(tmp_path / "fig11.png"), unit=case.units[1].unit)
+    assert os.path.getsize(p) > 1000
+    with pytest.raises(ValueError, match="not among"):
+        PLP.plot_case_alpha_lambda(case, str(tmp_path / "x.png"), unit=999)
+
+
+def test_noise_estimate(trajs):
+    # the MAD of first differences recovers the measurement noise despite the growing trend
+    assert FL._noise_std(trajs) == pytest.approx(SIGMA, rel=0.1)
+    big = [tr._replace(y=tr.y + 0.02 * np.random.default_rng(4).standard_normal(tr.y.size)) for tr in trajs]
+    assert FL._noise_std(big) == pytest.approx(math.hypot(SIGMA, 0.02), rel=0.1)
