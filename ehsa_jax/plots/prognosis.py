@@ -5,6 +5,9 @@
 - :func:`plot_rul_pdf`: the RUL distribution (weighted histogram) at several prediction times.
 - :func:`plot_degradation_fit`: the feature against time with the fitted degradation model and,
   optionally, the hazard zone.
+- :func:`plot_case_alpha_lambda`: the α-λ plot of one unit of a fault case's prognosis
+  (:class:`ehsa_jax.prognosis.fleet.CaseResult`; paper Figs. 12, 15, 18, 20).
+- :func:`plot_case_prognosis`: an example prognosis of one unit (paper Fig. 11).
 
 Each function takes NumPy-convertible arrays, writes the figure to ``path`` and returns the path.
 Agg backend (`ehsa_jax.plots`).
@@ -19,7 +22,7 @@ import numpy as np
 
 from ._backend import plt
 
-__all__ = ["plot_alpha_lambda", "plot_rul_pdf", "plot_degradation_fit"]
+__all__ = ["plot_alpha_lambda", "plot_rul_pdf", "plot_degradation_fit", "plot_case_alpha_lambda", "plot_case_prognosis"]
 
 
 def _weighted_quantiles(samples: np.ndarray, weights: np.ndarray, qs: Sequence[float]) -> np.ndarray:
@@ -154,4 +157,77 @@ def plot_degradation_fit(
     ax.set_ylabel(feature_label)
     ax.set_title(title)
     ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _case_unit(case_result, unit):
+    units = list(case_result.units)
+    if not units:
+        raise ValueError("case_result holds no predicted unit")
+    if unit is None:
+        return units[0]
+    for u in units:
+        if u.unit == unit:
+            return u
+    raise ValueError(f"unit {unit!r} is not among the predicted units {[u.unit for u in units]}")
+
+
+def plot_case_alpha_lambda(case_result, path: str, *, unit: Optional[int] = None, title: Optional[str] = None,
+                           time_unit: str = "FH") -> str:
+    """The α-λ plot (paper Figs. 12, 15, 18, 20) of one unit of a fault case's prognosis.
+
+    **Arguments:** `case_result` an :class:`ehsa_jax.prognosis.fleet.CaseResult`; `path` output file;
+    `unit` the aircraft id (default: the first predicted unit); `title` (default names the unit and
+    its α-λ and RA figures); `time_unit` axis label. The cone half-width is the case's α.
+
+    **Returns:** ``path``. **Raises:** ``ValueError`` when the case holds no predicted unit or not `unit`.
+    """
+    u = _case_unit(case_result, unit)
+    alpha = float(case_result.variants["alpha_lambda"]["alpha"])
+    if title is None:
+        m = u.metrics
+        title = f"α-λ, unit {u.unit}"
+        if m:
+            title += f": RA {m['ra_mean']:.0%}, CRA {m['cra']:.0%}, PH {m['ph_fh']:.0f} {time_unit}"
+    return plot_alpha_lambda(path, u.times, u.samples, u.weights, u.t_eol, alpha=alpha, t_p=u.t_detect,
+                             title=title, time_unit=time_unit)
+
+
+def plot_case_prognosis(case_result, path: str, *, unit: Optional[int] = None, at: Optional[float] = None,
+                        time_unit: str = "FH", feature_label: str = "feature") -> str:
+    """An example prognosis (paper Fig. 11): the feature after detection, the filtered indicator, the
+    hazard zone and the predicted end-of-life distribution t + RUL made at one prediction time.
+
+    **Arguments:** `case_result`; `path`; `unit` (default the first predicted unit); `at` the
+    prediction time [FH] (default: the row nearest to halfway between detection and end of life);
+    `time_unit`, `feature_label` axis labels.
+
+    **Returns:** ``path``.
+    """
+    u = _case_unit(case_result, unit)
+    if u.times.size == 0:
+        raise ValueError(f"unit {u.unit} has no prediction row")
+    at = 0.5 * (u.t_detect + u.t_eol) if at is None else at
+    i = int(np.argmin(np.abs(u.times - at)))
+    fig, (ax, axp) = plt.subplots(2, 1, figsize=(6.4, 6.0), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    ax.plot(u.times, u.y, ".", ms=3, color="0.4", label="feature")
+    ax.plot(u.times, u.x_mean, "C0-", lw=1.2, label="filtered indicator")
+    if u.hazard[1] > u.hazard[0]:
+        ax.axhspan(u.hazard[0], u.hazard[1], color="C1", alpha=0.3, label="hazard zone")
+    else:
+        ax.axhline(u.hazard[0], color="C1", lw=1.5, label="failure threshold")
+    ax.axvline(u.times[i], color="0.5", lw=0.8)
+    ax.set_ylabel(feature_label)
+    ax.set_title(f"prognosis of unit {u.unit} at t = {u.times[i]:.0f} {time_unit}")
+    ax.legend(fontsize=8, loc="upper left")
+    eol = u.times[i] + u.samples[i]
+    w = u.weights[i] / u.weights[i].sum()
+    hi = max(float(np.max(eol)), u.t_eol)
+    edges = np.linspace(u.times[i], hi if hi > u.times[i] else u.times[i] + 1.0, 60)
+    dens, _ = np.histogram(eol, bins=edges, weights=w, density=True)
+    axp.stairs(dens, edges, color="C3", fill=True, alpha=0.5, label="predicted end of life")
+    axp.axvline(u.t_eol, color="k", ls="--", lw=1, label="true end of life")
+    axp.set_xlabel(f"time [{time_unit}]")
+    axp.set_ylabel(f"density [1/{time_unit}]")
+    axp.legend(fontsize=8)
     return _save(fig, path)
