@@ -366,7 +366,8 @@ def test_weight_collapse_detected_and_recovered(getkey):
 def test_jit_scan_matches_python_loop(getkey):
     # the jitted lax.scan against an eager Python loop over the un-jitted step kernel
     model, times, ys = _small_problem(getkey, t_n=4)
-    pf = PG.SIRParticleFilter(model, 32, ess_threshold=0.9)
+    # noise_block=0: each step draws its own noise, the stream of the step kernel
+    pf = PG.SIRParticleFilter(model, 32, ess_threshold=0.9, noise_block=0)
     key = getkey()
     jitted = PG.run_filter(pf, key, times, ys)
     k_init, k_steps = jax.random.split(key)

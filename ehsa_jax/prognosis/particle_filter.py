@@ -131,6 +131,14 @@ class SIRParticleFilter(eqx.Module):
     - ``jitter``: collapse recovery jitter, a fraction of the particle std per dimension (static; 0 = none).
     - ``ess_floor``: a step whose ESS (after the update) is below this many particles is flagged
       ``degenerate`` (static, finite and >= 1; default 2: fewer than two effective particles).
+    - ``noise_block``: how :func:`run_filter` draws the process noise (static). ``0`` (default):
+      each step draws its own inside the loop (the stream of :meth:`step`); ``k`` >= 1: the noise
+      of ``k`` steps in one call before those steps run (one draw of shape ``(k, noise_dim, N)``,
+      a last shorter block for the remainder); ``None``: blocks of as many steps as fit in
+      ``2**21`` draws (8 MiB in float32), the whole run for short ones. The draws have the same
+      distribution either way; only the stream differs. On one CPU core the in-loop draw, fused
+      into the transition, measured as fast as or faster than the bulk one, which writes the
+      draws to memory and reads them back (``experiments/bench_particle_filter.py``).
 
     **Outliers.** With Gaussian measurement noise one gross outlier puts all the weight on the
     particle nearest to it (the log-likelihood spread across particles grows with the square of
@@ -146,6 +154,7 @@ class SIRParticleFilter(eqx.Module):
     ess_threshold: float = eqx.field(static=True, default=0.5)
     jitter: float = eqx.field(static=True, default=0.0)
     ess_floor: float = eqx.field(static=True, default=2.0)
+    noise_block: Optional[int] = eqx.field(static=True, default=0)
 
     def __check_init__(self):
         if not (isinstance(self.n_particles, int) and self.n_particles >= 1):
@@ -156,6 +165,10 @@ class SIRParticleFilter(eqx.Module):
             raise ValueError(f"SIRParticleFilter: jitter must be finite and >= 0, got {self.jitter}")
         if not (self.ess_floor >= 1.0 and math.isfinite(self.ess_floor)):
             raise ValueError(f"SIRParticleFilter: ess_floor must be finite and >= 1 [particles], got {self.ess_floor}")
+        if self.noise_block is not None and not (
+            isinstance(self.noise_block, int) and not isinstance(self.noise_block, bool) and self.noise_block >= 0
+        ):
+            raise ValueError(f"SIRParticleFilter: noise_block must be None or an integer >= 0 [steps], got {self.noise_block!r}")
         get_resampler(self.resampling)
 
     def init(self, key: PRNGKeyArray, t0, dtype=None) -> ParticleFilterState:
@@ -170,9 +183,14 @@ class SIRParticleFilter(eqx.Module):
             log_evidence=jnp.zeros((), dtype),
         )
 
-    def propagate(self, key: PRNGKeyArray, particles: Float[Array, "d N"], t, dt) -> Float[Array, "d N"]:
-        """Move every particle one step ``t -> t + dt`` with bulk-drawn process noise."""
-        eps = self.model.process_noise.sample(key, (self.model.noise_dim, particles.shape[1]), particles.dtype)
+    def propagate(self, key: PRNGKeyArray, particles: Float[Array, "d N"], t, dt, eps=None) -> Float[Array, "d N"]:
+        """Move every particle one step ``t -> t + dt`` with bulk-drawn process noise.
+
+        ``eps`` ``(noise_dim, N)``: standard draws from the model's ``process_noise`` to use
+        instead of drawing them from ``key`` (``key`` is then unused).
+        """
+        if eps is None:
+            eps = self.model.process_noise.sample(key, (self.model.noise_dim, particles.shape[1]), particles.dtype)
         return jax.vmap(self.model.transition, in_axes=(1, 1, None, None), out_axes=1)(particles, eps, t, dt)
 
     def step(
@@ -182,14 +200,15 @@ class SIRParticleFilter(eqx.Module):
         new, info, _, _ = self._step(key, state, t, y)
         return new, info
 
-    def _step(self, key, state, t, y):
-        # the step and the weighted moments of its updated, not yet resampled, particles
+    def _step(self, key, state, t, y, eps=None):
+        # the step and the weighted moments of its updated, not yet resampled, particles;
+        # ``eps``: this step's process noise, drawn beforehand (run_filter draws a whole block)
         k_prop, k_res, k_jit = jax.random.split(key, 3)
         dtype = state.particles.dtype
         t = jnp.asarray(t, dtype)
         y = jnp.asarray(y, dtype)
         n = self.n_particles
-        z = self.propagate(k_prop, state.particles, state.t, t - state.t)
+        z = self.propagate(k_prop, state.particles, state.t, t - state.t, eps)
 
         missing = ~jnp.isfinite(y)
         y_safe = jnp.where(missing, jnp.zeros_like(y), y)
@@ -278,23 +297,64 @@ def _guard_times(times, t_start):
     return eqx.error_if(times, times[0] < t_start, "run_filter: times must not start before the filter state's time (t0)")
 
 
+# the largest bulk process-noise draw run_filter makes by default [draws]
+_AUTO_NOISE_ELEMENTS = 2**21
+
+
+def _noise_block_steps(pf, n_steps: int) -> int:
+    """Steps per bulk noise draw: ``pf.noise_block``, or (None) as many as fit in ``_AUTO_NOISE_ELEMENTS``."""
+    if pf.noise_block is not None:
+        return min(pf.noise_block, n_steps)
+    per_step = pf.model.noise_dim * pf.n_particles
+    return max(1, min(n_steps, _AUTO_NOISE_ELEMENTS // per_step))
+
+
 @eqx.filter_jit
 def _run_filter(pf, key, times, ys, t0, init_state, keep_states):
     pf = eqx.tree_at(lambda p: p.model, pf, pf.model.check_params())
-    k_init, k_steps = jax.random.split(key)
+    n_steps = times.shape[0]
+    block = _noise_block_steps(pf, n_steps)
+    if block == 0:
+        k_init, k_steps = jax.random.split(key)
+    else:
+        k_init, k_steps, k_noise = jax.random.split(key, 3)
     if init_state is None:
         state = pf.init(k_init, times[0] if t0 is None else t0, dtype=times.dtype)
     else:
         state = init_state
     times = _guard_times(times, state.t)
-    keys = jax.random.split(k_steps, times.shape[0])
+    keys = jax.random.split(k_steps, n_steps)
+    dtype = state.particles.dtype
+    q, n = pf.model.noise_dim, pf.n_particles
 
     def body(s, inp):
-        k, t, y = inp
-        s, info, mean, std = pf._step(k, s, t, y)
+        k, t, y, eps = inp
+        s, info, mean, std = pf._step(k, s, t, y, eps)
         return s, (mean, std, info, s if keep_states else None)
 
-    state, (mean, std, info, states) = jax.lax.scan(body, state, (keys, times, ys))
+    def run_block(s, k_blk, inp):
+        # one bulk draw of the block's process noise, then the block's steps
+        eps = None if k_blk is None else pf.model.process_noise.sample(k_blk, (inp[0].shape[0], q, n), dtype)
+        return jax.lax.scan(body, s, (*inp, eps))
+
+    inputs = (keys, times, ys)
+    if block == 0:
+        state, outs = run_block(state, None, inputs)
+    else:
+        n_full, rest = divmod(n_steps, block)
+        blk_keys = jax.random.split(k_noise, n_full + (rest > 0))
+        full = jax.tree.map(lambda a: a[: n_full * block].reshape(n_full, block, *a.shape[1:]), inputs)
+
+        def outer(s, inp):
+            k_blk, blk = inp
+            return run_block(s, k_blk, blk)
+
+        state, outs = jax.lax.scan(outer, state, (blk_keys[:n_full], full))
+        outs = jax.tree.map(lambda a: a.reshape(n_full * block, *a.shape[2:]), outs)
+        if rest:
+            state, tail = run_block(state, blk_keys[n_full], jax.tree.map(lambda a: a[n_full * block :], inputs))
+            outs = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), outs, tail)
+    mean, std, info, states = outs
     count = lambda flags: jnp.sum(flags.astype(jnp.int32))
     return FilterOutput(
         state=state,
