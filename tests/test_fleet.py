@@ -853,7 +853,8 @@ def test_etd_heun_at_2e4_gives_the_features_of_heun_at_1e4(quick):
     1e-4 s (same inputs and noise keys), in units of each feature's noise standard deviation.
 
     Measured (this scenario, 4 checks + 2 windows, 6 key sets): the worst record differs by 0.2 σ
-    (dp_*) to 1.05 σ (yd_ramp_abs_m; err_mean_m, y_mean_m 0.97 σ), so etd_heun does NOT meet a
+    (dp_*) to 1.05 σ (yd_ramp_abs_m; err_mean_m, y_mean_m 0.97 σ), 0.20 σ on average over records
+    and features, so etd_heun does NOT meet a
     0.2 σ agreement and the shipped campaigns keep heun; the bound here (1.5 σ) pins that figure,
     a broken scheme (or a diverged record) fails it."""
     cfg, nominal = quick
