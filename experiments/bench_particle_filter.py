@@ -18,8 +18,14 @@ same resampling rule, same prediction), batched over units and particles, float3
 ``Generator.standard_normal`` (ziggurat). Run time excludes compilation, which is its own metric
 (``compile_s``); every figure is the median of ``repeats`` runs.
 
+At the best case (the fastest N, U) the run also reports the NumPy filter's rate in the same run
+and the ratio (``particle_steps_per_s``), and filtering and prediction on their own
+(``filter_particle_steps_per_s``, ``predict_particle_steps_per_s``, each against the same part
+of the NumPy filter, and ``*_ns_per_particle_step_per_device``, the cost of one particle-step
+on one device).
+
 Every JSON line carries the 1/5/15-minute load average at the time of its measurement and the
-configuration (devices, units per chunk, dtype, PRNG, step counts), so a figure from a busy
+configuration (devices, units per chunk, dtype, PRNG, noise block, step counts), so a figure from a busy
 machine is recognisable as such.
 
 Usage: ``python experiments/bench_particle_filter.py [--quick]``.
@@ -83,21 +89,32 @@ def synthetic_measurements(n_units: int, seed: int = 0):
 # ------------------------------------------------------------------------------------------
 
 
-def make_jax_runner(n_particles: int, n_units: int, chunk_particles: int = CHUNK_PARTICLES):
-    """A compiled function (key_data (U, 2), ys (U, T)) -> mean RUL (U,), and its compile time [s]."""
+def make_jax_runner(n_particles: int, n_units: int, chunk_particles: int = CHUNK_PARTICLES, part: str = "both",
+                    noise_block=0):
+    """A compiled function of the units' inputs, its arguments, its compile time [s], devices and units per chunk.
+
+    ``part``: ``"both"`` (key_data (U, 2), ys (U, T)) -> mean RUL (U,) (filter then predict);
+    ``"filter"``: the same arguments -> the final filter states; ``"predict"``: (key_data, the
+    final filter states) -> mean RUL, so prediction is timed on its own. ``noise_block``: the
+    filter's bulk process-noise block (``SIRParticleFilter.noise_block``).
+    """
     model = make_model(jnp.float32)
     pred_model = model.with_frozen_params()
-    pf = PG.SIRParticleFilter(model, n_particles, resampling="systematic", ess_threshold=0.5)
+    pf = PG.SIRParticleFilter(model, n_particles, resampling="systematic", ess_threshold=0.5, noise_block=noise_block)
     hz = PG.HazardZone(THRESHOLD, THRESHOLD, dtype=jnp.float32)
     times, _ = synthetic_measurements(1)
     times = jnp.asarray(times)
 
-    def one_unit(kd, y):
-        key = jax.random.wrap_key_data(kd)
-        k_f, k_p = jax.random.split(key)
-        out = PG.run_filter(pf, k_f, times, y)
-        rul = PG.predict_rul(pred_model, k_p, out.state, hz, dt=DT, n_steps=T_PREDICT)
-        return rul.mean
+    def keys_of(kd):
+        return jax.random.split(jax.random.wrap_key_data(kd))
+
+    def filt(kd, y):
+        return PG.run_filter(pf, keys_of(kd)[0], times, y).state
+
+    def pred(kd, state):
+        return PG.predict_rul(pred_model, keys_of(kd)[1], state, hz, dt=DT, n_steps=T_PREDICT).mean
+
+    one_unit = {"both": lambda kd, y: pred(kd, filt(kd, y)), "filter": filt, "predict": pred}[part]
 
     devices = jax.devices()
     n_dev = len(devices)
@@ -120,14 +137,17 @@ def make_jax_runner(n_particles: int, n_units: int, chunk_particles: int = CHUNK
         n_dev = 1
     kd = jax.random.key_data(jax.random.split(jax.random.key(0), n_units))
     _, ys = synthetic_measurements(n_units)
-    ys = jnp.asarray(ys)
+    second = jnp.asarray(ys)
+    if part == "predict":  # the filter's final states are the input
+        f_compiled, f_args = make_jax_runner(n_particles, n_units, chunk_particles, "filter", noise_block)[:2]
+        second = jax.block_until_ready(f_compiled(*f_args))
     if sharding is not None:
         kd = jax.device_put(kd, sharding)
-        ys = jax.device_put(ys, sharding)
+        second = jax.device_put(second, sharding)
     t0 = time.perf_counter()
-    compiled = fn.lower(kd, ys).compile()
+    compiled = fn.lower(kd, second).compile()
     compile_s = time.perf_counter() - t0
-    return compiled, (kd, ys), compile_s, n_dev, chunk
+    return compiled, (kd, second), compile_s, n_dev, chunk
 
 
 # ------------------------------------------------------------------------------------------
@@ -137,6 +157,11 @@ def make_jax_runner(n_particles: int, n_units: int, chunk_particles: int = CHUNK
 
 def numpy_filter_predict(rng: np.random.Generator, ys: np.ndarray, times: np.ndarray, n: int) -> np.ndarray:
     """SIR filter + frozen-parameter prediction in NumPy, float32; returns the mean RUL per unit (U,)."""
+    return numpy_predict(rng, *numpy_filter(rng, ys, times, n))
+
+
+def numpy_filter(rng: np.random.Generator, ys: np.ndarray, times: np.ndarray, n: int):
+    """The SIR filter in NumPy, float32: particles ``(U, n, 3)``, log-weights ``(U, n)`` and the last time."""
     f32 = np.float32
     u_n = ys.shape[0]
     mean = np.array([PRIOR["x0_mean"], *PRIOR["theta_mean"]], f32)
@@ -175,6 +200,13 @@ def numpy_filter_predict(rng: np.random.Generator, ys: np.ndarray, times: np.nda
             z[res] = np.take_along_axis(z[res], idx[..., None], axis=1)
             lw[res] = -np.log(f32(n))
         t_prev = t
+    return z, lw, t_prev
+
+
+def numpy_predict(rng: np.random.Generator, z: np.ndarray, lw: np.ndarray, t_prev) -> np.ndarray:
+    """Frozen-parameter prediction in NumPy, float32, from the filter's particles; the mean RUL per unit (U,)."""
+    f32 = np.float32
+    u_n, n = lw.shape
     # prediction with frozen parameters: only x moves
     w = np.exp(lw)
     w /= w.sum(axis=1, keepdims=True)
@@ -220,6 +252,7 @@ def _context(**case) -> dict:
         t_predict=T_PREDICT,
         resampling="systematic",
         ess_threshold=0.5,
+        noise_block=0,
         **case,
     )
 
@@ -243,20 +276,41 @@ def run(quick: bool = False) -> list[dict]:
             records.append(dict(section=SECTION, metric=f"particle_steps_per_s_n{n}_u{u}", value=rate, unit="particle-steps/s", **ctx))
             records.append(dict(section=SECTION, metric=f"compile_s_n{n}_u{u}", value=compile_s, unit="s", **ctx))
     (n_best, u_best), best = max(rates.items(), key=lambda kv: kv[1])
-    # NumPy baseline at the best case's size, same algorithm and step mix
-    times, ys = synthetic_measurements(u_best)
-    rng = np.random.default_rng(0)
-    numpy_filter_predict(rng, ys, times, n_best)  # warm-up (allocations)
-    np_sec = _median_time(lambda: numpy_filter_predict(rng, ys, times, n_best), max(1, repeats - 2))
-    np_rate = u_best * n_best * steps / np_sec
     best_ctx = next({k: v for k, v in r.items() if k not in ("section", "metric", "value", "unit")}
                     for r in records if r["metric"] == f"particle_steps_per_s_n{n_best}_u{u_best}")
-    best_ctx["loadavg"] = _context()["loadavg"]
+    # NumPy baseline at the best case's size, same algorithm and step mix, in the same run
+    times, ys = synthetic_measurements(u_best)
+    rng = np.random.default_rng(0)
+    np_repeats = max(1, repeats - 2)
+    numpy_filter_predict(rng, ys, times, n_best)  # warm-up (allocations)
+    np_sec = _median_time(lambda: numpy_filter_predict(rng, ys, times, n_best), np_repeats)
+    np_rate = u_best * n_best * steps / np_sec
+    np_ctx = dict(best_ctx, loadavg=_context()["loadavg"])
     records.append(dict(section=SECTION, metric="particle_steps_per_s", value=best, unit="particle-steps/s",
                         baseline=f"numpy (vectorised, same filter) n{n_best}_u{u_best}", baseline_value=np_rate, ratio=best / np_rate,
-                        **best_ctx))
+                        case=f"n{n_best}_u{u_best}", **np_ctx))
     compile_best = next(r["value"] for r in records if r["metric"] == f"compile_s_n{n_best}_u{u_best}")
-    records.append(dict(section=SECTION, metric="compile_s", value=compile_best, unit="s", case=f"n{n_best}_u{u_best}", **best_ctx))
+    records.append(dict(section=SECTION, metric="compile_s", value=compile_best, unit="s", case=f"n{n_best}_u{u_best}", **np_ctx))
+    # filtering and prediction on their own at the best case, JAX and NumPy in the same run
+    state_np = numpy_filter(rng, ys, times, n_best)
+    parts = {
+        "filter": (T_FILTER, lambda: numpy_filter(rng, ys, times, n_best)),
+        "predict": (T_PREDICT, lambda: numpy_predict(rng, *state_np)),
+    }
+    for part, (n_steps, np_fn) in parts.items():
+        compiled, args, compile_s, n_dev, chunk = make_jax_runner(n_best, u_best, part=part)
+        jax.block_until_ready(compiled(*args))
+        sec = _median_time(lambda: jax.block_until_ready(compiled(*args)), repeats)
+        rate = u_best * n_best * n_steps / sec
+        np_fn()
+        np_part = u_best * n_best * n_steps / _median_time(np_fn, np_repeats)
+        ctx = _context(n_particles=n_best, n_units=u_best, devices=n_dev, units_per_chunk=chunk, repeats=repeats,
+                       part=part, steps=n_steps)
+        records.append(dict(section=SECTION, metric=f"{part}_particle_steps_per_s", value=rate, unit="particle-steps/s",
+                            baseline=f"numpy {part} n{n_best}_u{u_best}", baseline_value=np_part, ratio=rate / np_part,
+                            case=f"n{n_best}_u{u_best}", **ctx))
+        records.append(dict(section=SECTION, metric=f"{part}_ns_per_particle_step_per_device", value=sec * n_dev / (u_best * n_best * n_steps) * 1e9,
+                            unit="ns", case=f"n{n_best}_u{u_best}", **ctx))
     return records
 
 
