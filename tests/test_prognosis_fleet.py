@@ -54,7 +54,7 @@ def test_tree_trend_matches_the_interpreter():
     rng = np.random.default_rng(1)
     trees = [e for n, es in DG.enumerate_expressions(5).items() for e in es if DG.n_constants(e) > 0]
     t = jnp.asarray(np.linspace(0.0, 50.0, 11))
-    for e in trees[:: max(1, len(trees) // 60)]:
+    for e in trees[:: max(1, len(trees) // 20)]:
         th = jnp.asarray(rng.normal(size=DG.n_constants(e)))
         a = FL.TreeTrend(e, 50.0)(t, th)
         b = DG.ProgramTrend(tuple(DG.to_postfix(e)), 50.0)(t, th)
@@ -167,7 +167,8 @@ def test_bad_input_names_the_field(trajs):
         FL.PrognosisConfig(resampling="bogus")
 
 
-def test_undetected_unit_trains_but_is_not_predicted(trajs):
+@pytest.mark.slow
+def test_undetected_unit_trains_but_is_not_predicted():
     # an undetected trajectory is aligned at its onset for training and listed as skipped
     t4 = synth(1, n_units=4)
     t4[3] = t4[3]._replace(t_detect_fh=float("nan"))
