@@ -58,7 +58,8 @@ class PHMSettings:
     - ``n_baseline``: baseline points per actuator [-] (the paper: 100); default
       min(100, 2 × ``faults.onset_min_flight``): two check points per flight, and no fault starts
       before that flight, so the baseline is healthy by the campaign's design.
-    - ``confidence`` (0.95), ``window`` (20 points), ``overlap_threshold`` (0.10),
+    - ``window``: points of the overlap techniques' recent window; default min(20, ``n_baseline`` / 2).
+    - ``confidence`` (0.95), ``overlap_threshold`` (0.10),
       ``band_persistence`` ([3, 5]): `ehsa_jax.diagnostics.detection.DetectionConfig`.
     - ``technique``: the technique whose first detection starts the classifier and the particle
       filter: ``band``, ``error_overlap`` or ``distance_overlap`` (default ``band``).
@@ -69,7 +70,7 @@ class PHMSettings:
 
     n_baseline: int | None = None
     confidence: float = 0.95
-    window: int = 20
+    window: int | None = None
     overlap_threshold: float = 0.10
     band_persistence: tuple[int, int] = (3, 5)
     technique: str = "band"
@@ -102,6 +103,8 @@ def parse_phm(table: dict | None) -> PHMSettings:
         raise ConfigError(f"phm.technique = {s.technique!r}; allowed: {', '.join(TECHNIQUES)}")
     if s.n_baseline is not None and (not isinstance(s.n_baseline, int) or s.n_baseline < 10):
         raise ConfigError(f"phm.n_baseline = {s.n_baseline!r}; allowed: an integer >= 10")
+    if s.window is not None and (not isinstance(s.window, int) or s.window < 2):
+        raise ConfigError(f"phm.window = {s.window!r}; allowed: an integer >= 2")
     return s
 
 
@@ -367,23 +370,27 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
     healthy_ds, fault_ds, timings = _campaigns(cfg, nominal, out, progress)
 
     nb = _n_baseline(cfg, phm)
-    log(f"indicators: baseline of {nb} check points per actuator")
+    window = phm.window if phm.window is not None else int(min(20, nb // 2))
+    log(f"indicators: baseline of {nb} check points per actuator, detection window {window}")
     healthy = IND.actuator_series(healthy_ds)
     faulty, siblings = [], []
+    by_key = {(s.unit, s.actuator): s for s in healthy}
     for name, ds in fault_ds.items():
-        ss = IND.actuator_series(ds)
+        free = IND.fault_free_flights(ds)
+        ss = [IND.fill_from_healthy(s, by_key[(s.unit, s.actuator)], free.get(s.unit, set()))
+              if (s.unit, s.actuator) in by_key else s for s in IND.actuator_series(ds)]
         onset = {s.unit: s.truth.t_onset_fh for s in ss if s.truth.mode >= 0}
         faulty.extend(s for s in ss if s.truth.mode >= 0)
         # the other actuator of a faulty aircraft: healthy, but it shares the surface and the fluid
         siblings.extend(dataclasses.replace(s, campaign=f"{name}:sibling", truth=dataclasses.replace(
             s.truth, t_onset_fh=onset[s.unit])) for s in ss if s.truth.mode < 0 and s.unit in onset)
-    series = [s for s in healthy + faulty + siblings if s.n >= nb + phm.window]
+    series = [s for s in healthy + faulty + siblings if s.n >= nb + window]
 
     table, chosen = MON.select_features(faulty, nb, correct=phm.correct)
     chosen.update(dict(phm.features))
     monitored = list(dict.fromkeys(chosen[m] for m in MODES if m in chosen))
     log(f"selection: {chosen}; detector on {monitored}")
-    dcfg = DET.DetectionConfig(n_baseline=nb, confidence=phm.confidence, window=phm.window,
+    dcfg = DET.DetectionConfig(n_baseline=nb, confidence=phm.confidence, window=window,
                                overlap_threshold=phm.overlap_threshold, band_persistence=phm.band_persistence)
     detections = MON.detect_series(series, monitored, dcfg, correct=phm.correct)
     tech = DET.TECHNIQUES.index(phm.technique)

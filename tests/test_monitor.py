@@ -87,3 +87,27 @@ def test_classification_rows_start_at_detection_and_carry_the_mode():
     assert set(y.tolist()) == {0} and set(g.tolist()) == {4}
     # standardised: the gain column at the end sits many baseline deviations up, the null bias does not
     assert x[-1, 0] > 10 and abs(np.median(x[:, 1])) < 3
+
+
+def test_fill_from_healthy_takes_only_fault_free_flights_not_recorded():
+    rng = np.random.default_rng(4)
+    h = _series(rng, n=200, unit=3)
+    f = _series(rng, n=200, unit=3, mode=0, onset=120, slope_pct=1.0)
+    # the fault campaign recorded every 5th flight before flight 70 and every flight after
+    keep = (f.flight % 5 == 0) | (f.flight >= 70)
+    sparse = IND.ActuatorSeries(**{**f.__dict__, "t_fh": f.t_fh[keep], "air_h": f.air_h[keep], "flight": f.flight[keep],
+                                   "x": f.x[keep], "cov": f.cov[keep],
+                                   "truth": IND.Truth(**{**f.truth.__dict__, "size_pct": f.truth.size_pct[keep],
+                                                         "t_fluid_k": f.truth.t_fluid_k[keep],
+                                                         "rul_fh": f.truth.rul_fh[keep],
+                                                         "censored": f.truth.censored[keep]})})
+    free = set(range(60))  # the aircraft's fault-free flights (the onset is at flight 60)
+    full = IND.fill_from_healthy(sparse, h, free)
+    assert np.all(np.diff(full.flight) >= 0)
+    got = set(full.flight.tolist())
+    assert set(range(60)) <= got and not ({61, 62, 63, 64} & got)  # skipped flights after the onset stay gaps
+    filled = np.isin(full.flight, [k for k in range(60) if k % 5])
+    np.testing.assert_array_equal(full.x[filled], h.x[np.isin(h.flight, [k for k in range(60) if k % 5])])
+    assert np.all(full.truth.size_pct[filled] == 0)
+    with pytest.raises(ValueError, match="aircraft/actuator"):
+        IND.fill_from_healthy(sparse, _series(rng, unit=4), free)

@@ -153,6 +153,54 @@ def actuator_series(ds: io.Dataset, names: Sequence[str] = CANDIDATES, *, source
     return out
 
 
+def fault_free_flights(ds: io.Dataset) -> dict[int, set[int]]:
+    """The flights of each aircraft of a campaign during which no actuator had a fault (flight table)."""
+    f = ds.flights
+    size = np.stack([np.asarray(f[f"{n}_{a}"]) for n in io.T_VARS for a in (1, 2)], axis=-1)
+    free = ~np.any(size != 0, axis=-1)
+    out: dict[int, set[int]] = {}
+    for u, k, ok in zip(np.asarray(f["unit"]).astype(int), np.asarray(f["flight"]).astype(int), free):
+        if ok:
+            out.setdefault(int(u), set()).add(int(k))
+    return out
+
+
+def fill_from_healthy(faulty: ActuatorSeries, healthy: ActuatorSeries, free_flights: set[int]) -> ActuatorSeries:
+    """``faulty`` completed with the healthy campaign's points of its fault-free flights it did not record.
+
+    A fault campaign may skip the records of flights before any fault has appeared (its reduced
+    schedule, `ehsa_jax.fleet.campaign`). Those flights are the healthy campaign's flights of the
+    same aircraft (same seed, same fleet, no fault yet), so their records are exactly the healthy
+    campaign's: the series gets them back, and each actuator has its full healthy baseline. Only
+    flights during which the aircraft had no fault are taken (``free_flights``, from the fault
+    campaign's flight table); a skipped flight after the onset stays a gap.
+    """
+    if (healthy.unit, healthy.actuator) != (faulty.unit, faulty.actuator):
+        raise ValueError(f"fill_from_healthy: aircraft/actuator {(healthy.unit, healthy.actuator)} "
+                         f"!= {(faulty.unit, faulty.actuator)}")
+    have = set(faulty.flight.tolist())
+    take = np.array([k in free_flights and k not in have for k in healthy.flight.tolist()], bool)
+    if not take.any():
+        return faulty
+    order = np.argsort(np.concatenate([healthy.flight[take], faulty.flight]), kind="stable")
+
+    def cat(a, b):
+        return np.concatenate([a, b])[order]
+
+    tr = faulty.truth
+    t_fh = cat(healthy.t_fh[take], faulty.t_fh)
+    rul_h = np.where(np.isfinite(tr.t_eol_fh), tr.t_eol_fh - healthy.t_fh[take], np.nan)
+    rul = cat(np.where(np.isfinite(rul_h), rul_h, faulty.truth.rul_fh[0] + faulty.t_fh[0] - healthy.t_fh[take]),
+              tr.rul_fh)
+    truth = Truth(size_pct=cat(np.zeros_like(healthy.truth.size_pct[take]), tr.size_pct),
+                  t_fluid_k=cat(healthy.truth.t_fluid_k[take], tr.t_fluid_k), rul_fh=rul,
+                  censored=cat(np.full(int(take.sum()), bool(tr.censored[0])), tr.censored), mode=tr.mode,
+                  t_onset_fh=tr.t_onset_fh, t_eol_fh=tr.t_eol_fh)
+    return dataclasses.replace(faulty, t_fh=t_fh, air_h=cat(healthy.air_h[take], faulty.air_h),
+                               flight=cat(healthy.flight[take], faulty.flight), x=cat(healthy.x[take], faulty.x),
+                               cov=cat(healthy.cov[take], faulty.cov), truth=truth)
+
+
 _PCT_NAMES = ("crack", "demag", "jet_offset", "backlash")
 if len(_PCT_NAMES) != len(MODES):  # pragma: no cover - guards the column naming of ehsa_jax.fleet.dataset
     raise RuntimeError("fault-size columns out of step with ehsa_jax.faults.MODES")
