@@ -257,7 +257,7 @@ def parse_campaign(doc: dict[str, Any], base_dir: Path, *, where: str = "") -> t
 
     **Raises:** `ConfigError` (module doc).
     """
-    allowed = {"campaign", "scenario", "faults"}
+    allowed = {"campaign", "scenario", "faults", "phm"}  # [phm]: the end-to-end run's settings (ehsa_jax.report)
     if "fleet" in doc:
         raise ConfigError(f"{where}[fleet.spread] is no longer read: the tolerance bands are in configs/tolerances.toml "
                           "(campaign.tolerances names another table)")
