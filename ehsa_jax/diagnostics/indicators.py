@@ -170,8 +170,10 @@ def fill_from_healthy(faulty: ActuatorSeries, healthy: ActuatorSeries, free_flig
 
     A fault campaign may skip the records of flights before any fault has appeared (its reduced
     schedule, `ehsa_jax.fleet.campaign`). Those flights are the healthy campaign's flights of the
-    same aircraft (same seed, same fleet, no fault yet), so their records are exactly the healthy
-    campaign's: the series gets them back, and each actuator has its full healthy baseline. Only
+    same aircraft (same seed, same fleet, no fault yet), so their records are the healthy campaign's
+    (equal to the last bits of float32 arithmetic: a batch of another size vectorises differently,
+    ≤ 4.3e-4 of each ``X_s`` column's scale, `tests/test_fleet.py`): the series gets them back, and
+    each actuator has its full healthy baseline. Only
     flights during which the aircraft had no fault are taken (``free_flights``, from the fault
     campaign's flight table); a skipped flight after the onset stays a gap.
     """
