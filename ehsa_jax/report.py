@@ -133,7 +133,6 @@ def load_run_config(path: str | Path):
 
 def _campaigns(cfg, nominal, out: Path, progress: bool):
     """Run or reuse every campaign; ``(healthy dataset, {campaign name: dataset}, timings)``."""
-    from . import io
     from .fleet import run_campaign
 
     fleet_dir = out / "fleet"
@@ -142,7 +141,6 @@ def _campaigns(cfg, nominal, out: Path, progress: bool):
     wall = time.perf_counter() - t0
     if res.dataset is None or any(r.dataset is None for r in res.faults.values()):
         raise RuntimeError("a campaign did not finish")
-    del io
     return res.dataset, {k: r.dataset for k, r in res.faults.items()}, dict(
         campaigns_wall_s=wall, healthy=res.timings, **{f"fault_{k}": r.timings for k, r in res.faults.items()})
 
@@ -154,7 +152,7 @@ def _n_baseline(cfg, phm: PHMSettings) -> int:
     return int(max(10, min(100, 2 * onset)))
 
 
-def _false_alarms(series, detections, nb: int, technique_names) -> dict:
+def _false_alarms(series, detections, technique_names) -> dict:
     """Alarms on healthy points: the healthy fleet and every faulty actuator before its onset."""
     events = np.zeros(len(technique_names), int)
     hours = 0.0
@@ -394,7 +392,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
                                overlap_threshold=phm.overlap_threshold, band_persistence=phm.band_persistence)
     detections = MON.detect_series(series, monitored, dcfg, correct=phm.correct)
     tech = DET.TECHNIQUES.index(phm.technique)
-    fa = _false_alarms(series, detections, nb, DET.TECHNIQUES)
+    fa = _false_alarms(series, detections, DET.TECHNIQUES)
 
     key = jax.random.key(cfg.seed)
     k_cls, k_prog = jax.random.split(key)

@@ -69,10 +69,10 @@ def health_indicator(s: ActuatorSeries, n_baseline: int, *, correct: bool = True
     return hi, scale
 
 
-def _stack(rows: Sequence[np.ndarray], fill_last: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def _stack(rows: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Pad ``(N_i, ...)`` arrays to ``(U, N_max, ...)`` with each one's last row; mask of real points."""
     n = max(r.shape[0] for r in rows)
-    out = np.stack([np.concatenate([r, np.repeat(r[-1:], n - r.shape[0], axis=0)]) if fill_last else r for r in rows])
+    out = np.stack([np.concatenate([r, np.repeat(r[-1:], n - r.shape[0], axis=0)]) for r in rows])
     valid = np.stack([np.arange(n) < r.shape[0] for r in rows])
     return out, valid
 
