@@ -140,7 +140,8 @@ def failure_schedule(cfg, nominal, fc, laws=None, block: int = 40, max_scan: int
     def fly(models, st):
         def step(st, _):
             keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)
-            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None))(keys[:, 1], st.flight, cfg)
+            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None, None, None))(
+                keys[:, 1], st.flight, cfg, False, False)
             faults, usage = jax.vmap(CMP.advance, in_axes=(0, 0, 0, 0, None, None))(
                 models, st.faults, st.usage, out["inc"], st.flight, laws)
             now, after = jax.vmap(laws.status)(models, st.faults), jax.vmap(laws.status)(models, faults)

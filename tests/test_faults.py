@@ -288,6 +288,30 @@ def test_exceedance_excess_on_a_known_signal():
     assert float(x) == pytest.approx(float(excess[3]) / 1e9, rel=1e-10)
 
 
+def _excess_by_runs(f, valid, thresholds):
+    """Σ over maximal runs of (valid and F > F_th) of max(F) − F_th, sample by sample."""
+    out = []
+    for th in thresholds:
+        total, peak = 0.0, None
+        for x, ok in zip(f, valid):
+            if ok and x > th:
+                peak = x - th if peak is None else max(peak, x - th)
+            elif peak is not None:
+                total, peak = total + peak, None
+        out.append(total + (peak or 0.0))
+    return np.asarray(out)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 9, 64, 1001])
+def test_exceedance_excess_equals_a_run_by_run_sum(n):
+    rng = np.random.default_rng(n)
+    f = 3.0 * rng.normal(size=n)
+    valid = rng.random(n) > 0.15
+    thresholds = [-1.0, 0.0, 0.7, 2.5, 50.0]
+    out = U.exceedance_excess(jnp.asarray(f), jnp.asarray(valid), thresholds)
+    np.testing.assert_allclose(out, _excess_by_runs(f, valid, thresholds), rtol=1e-12, atol=1e-12)
+
+
 def test_jet_offset_null_bias_and_critical_offset():
     p = nominal(jnp.float64)
     x0 = 5e-6
@@ -363,10 +387,12 @@ def test_more_usage_grows_each_fault_more(flight, measures):
     fl, s = flight
     f, base = measures
     u = fl.usage
-    # more large commands (the same flight and event key, a larger share of large commands)
+    # more large commands (the same flight key, a larger share of large commands)
     s_large = dataclasses.replace(s, commands=dataclasses.replace(s.commands, large_fraction=0.2))
+    fl_large = jax.jit(lambda k: S.sample_flight(k, s_large, jnp.float64))(jax.random.key(11))
+    assert int(jnp.sum(fl_large.usage.n_cmd_large)) > 1.5 * int(jnp.sum(u.n_cmd_large))
     more = {
-        "crack_m": jax.jit(lambda fl: U.flight_measures(fl, s_large, 0))(fl),
+        "crack_m": jax.jit(lambda fl: U.flight_measures(fl, s_large, 0))(fl_large),
         "demag": eqx.tree_at(lambda x: x.usage.temp_fluid_k, fl, u.temp_fluid_k + 5.0 * u.valid.astype(jnp.float64)),
         "jet_offset_m": eqx.tree_at(lambda x: x.usage.f_dist_n, fl, 1.5 * u.f_dist_n),
         "backlash_m": eqx.tree_at(lambda x: x.usage.k_load_n_per_m, fl, 2.0 * u.k_load_n_per_m),

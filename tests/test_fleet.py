@@ -683,6 +683,32 @@ def test_fault_campaign_resume_is_bit_identical(wear):
     assert io.datasets_equal(io.read_dataset(wear["base"] / "resumed" / "faults" / "wear" / "dataset.h5"), full.dataset)
 
 
+@pytest.mark.slow
+def test_sparse_chunk_generates_only_the_flown_records_and_they_equal_the_full_ones(quick):
+    cfg, nominal = quick  # chunk of 2 flights: windows flown on flight 0 only, checks on flight 1 only
+    fl, st = CMP.initial(cfg, nominal)
+    _, full = CMP.chunk_function(cfg, CMP.HEALTHY_LAWS)(fl, None, st)
+    _, sparse = CMP.chunk_function(cfg, CMP.HEALTHY_LAWS, window_slots=(0,), check_slots=(1,))(fl, None, st)
+    np.testing.assert_array_equal(np.asarray(sparse["has_w"]), [[True, False]] * 2)
+    np.testing.assert_array_equal(np.asarray(sparse["has_c"]), [[False, True]] * 2)
+    # the inputs generated inside a lax.cond are compiled apart: equal to float32 round-off
+    for name, flown, skipped in (("W_w", 0, 1), ("W_c", 1, 0)):
+        np.testing.assert_allclose(np.asarray(sparse[name][:, flown]), np.asarray(full[name][:, flown]), rtol=1e-6)
+        assert np.all(np.asarray(sparse[name][:, skipped]) == 0.0)
+    # features: a last-bit input difference becomes an occasional one-LSB difference in the quantised
+    # loop (test_sharded_campaign_equals_unsharded: < 5e-3 of the column scale over a campaign's
+    # records); here a column holds one flight's records, so its scale is smaller: 1e-2
+    for name, flown in (("moments_w", 0), ("moments_c", 1)):
+        pick = lambda m: jax.tree.map(lambda a: a[:, flown], m)  # noqa: E731
+        for a, b in zip(F.derive(pick(sparse[name])), F.derive(pick(full[name]))):
+            for key in b:
+                x, y = np.asarray(a[key]), np.asarray(b[key])
+                assert np.max(np.abs(x - y)) <= 1e-2 * max(float(np.max(np.abs(y))), 1e-30), (name, key)
+    # the usage/fault phase does not depend on the records flown (to round-off: another compilation)
+    for a, b in zip(jax.tree.leaves((sparse["usage"], sparse["summary"])), jax.tree.leaves((full["usage"], full["summary"]))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+
+
 def test_fault_models_from_the_seed(quick):
     cfg, _ = quick
     laws = fleet.fault_laws()
@@ -706,7 +732,8 @@ def _usage_phase_failures(cfg, nominal, fc, n_flights):
     def fly(models, st0):
         def step(st, _):
             keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)
-            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None))(keys[:, 1], st.flight, cfg)
+            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None, None, None))(
+                keys[:, 1], st.flight, cfg, False, False)
             faults, usage = jax.vmap(CMP.advance, in_axes=(0, 0, 0, 0, None, None))(
                 models, st.faults, st.usage, out["inc"], st.flight, laws)
             failed = jnp.any(jax.vmap(laws.status)(models, faults)["failed"], axis=(1, 2))

@@ -10,7 +10,7 @@ carries the load and the current), per aircraft where they do not (gusts).
   follows the rod speed the loop demands, i ≈ v / (K_v g_L), g_L = sqrt(1 − sgn(v) F_A/(A Δp))
   (flow under load), clipped at the current limit. The slow part comes from the basic and FCC
   gust commands of the track (central difference); each random command of the variable sequence
-  (regenerated from the flight's event key, the same events the windows use) adds a rise and a
+  (the usage track's own events, which the windows regenerate from the flight's event key) adds a rise and a
   fall of peak speed min(π|A|/(2 r), rate limit), r = edge_fraction · duration, attenuated by the
   position loop as a first-order lag at the loop bandwidth ω_c: 1/sqrt(1 + (π/(r ω_c))²). The
   standby valve carries only its null current: its spring sees no cycles above the gate.
@@ -49,7 +49,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ..scenario import commands as cmd
 from ..scenario.flight import Flight
 from ..scenario.settings import ScenarioSettings
 
@@ -210,16 +209,6 @@ def block_extrema(x: Float[Array, " L"], block: int) -> Float[Array, " L2"]:
 # Servo current, load, rod travel
 
 
-def _events(flight: Flight, settings: ScenarioSettings):
-    """The random command events of every usage sample, ``(N, M)`` (same keys as the usage track)."""
-    u, c = flight.usage, settings.commands
-    dt = 1.0 / settings.usage_rate_hz
-    n = u.time_s.shape[0]
-    rate = cmd.phase_event_rate(u.phase, c, u.time_s.dtype)
-    return jax.vmap(lambda i, t0, r: cmd.sample_events(flight.event_key, i, t0, r, dt, c))(
-        jnp.arange(n, dtype=jnp.int32), u.time_s, rate)
-
-
 def valve_current(flight: Flight, settings: ScenarioSettings, k: UsageConstants = CONSTANTS):
     """Servo-current estimate of the active valve along the flight (module doc) [A].
 
@@ -241,9 +230,8 @@ def valve_current(flight: Flight, settings: ScenarioSettings, k: UsageConstants 
 
     lim = k.current_limit_a
     i_slow = jnp.clip(v / (k.rod_speed_per_amp * flow_factor(jnp.sign(v), f_load)), -lim, lim)
-    ev = _events(flight, settings)
-    amp = jnp.where(ev.active, ev.amplitude_m, 0.0)
-    r = c.edge_fraction * ev.duration_s
+    amp = u.event_amplitude_m  # the track's own random commands (zero amplitude in empty slots)
+    r = c.edge_fraction * u.event_duration_s
     v_peak = jnp.minimum(jnp.pi * jnp.abs(amp) / (2.0 * r), c.rate_limit_m_per_s)
     v_peak = v_peak / jnp.sqrt(1.0 + (jnp.pi / (r * k.loop_bandwidth_rad_s)) ** 2)
     s = jnp.sign(amp)
@@ -311,21 +299,50 @@ def excess_integral(temp_k, valid, grid_k, dt_s: float):
 # Gust exceedances
 
 
+LEAF = 4
+"""Samples folded sequentially before the pairwise tree of `exceedance_excess`."""
+
+
 def exceedance_excess(f_n, valid, thresholds_n):
     r"""Σ over exceedances of the peak excess above each threshold, ``(G,)`` [N].
 
     An exceedance is a maximal run of valid samples with F > F_th; it adds max_run(F) − F_th.
+
+    Computed without a scatter as a pairwise tree reduction of an associative summary of each
+    stretch of samples (per threshold): whether every sample is above, the peak excess of the run
+    touching its start (0 if none), of the run touching its end, and the sum of the peak excesses
+    of the runs strictly inside. Joining two stretches closes the run across the seam
+    (the larger of the left end's and the right start's peaks) unless one stretch is all above.
     """
-    L = f_n.shape[0]
+    e = jnp.asarray(f_n)[None, :] - jnp.asarray(thresholds_n, f_n.dtype)[:, None]  # (G, L)
+    above = valid[None, :] & (e > 0)
+    peak = jnp.where(above, e, 0.0)
+    n_g, n_l = peak.shape
+    pad = (-n_l) % LEAF  # padded with samples below every threshold (they end a run only)
+    above = jnp.pad(above, ((0, 0), (0, pad))).reshape(n_g, -1, LEAF)
+    peak = jnp.pad(peak, ((0, 0), (0, pad))).reshape(n_g, -1, LEAF)
 
-    def one(th):
-        above = valid & (f_n > th)
-        start = above & ~jnp.concatenate([jnp.zeros((1,), bool), above[:-1]])
-        run = jnp.cumsum(start) - 1
-        peaks = jax.ops.segment_max(jnp.where(above, f_n - th, -jnp.inf), jnp.where(above, run, L), num_segments=L + 1)
-        return jnp.sum(jnp.where(jnp.isfinite(peaks[:L]), peaks[:L], 0.0))
+    def join(left, right):
+        a_l, h_l, t_l, s_l = left
+        a_r, h_r, t_r, s_r = right
+        seam = jnp.maximum(t_l, h_r)
+        head = jnp.where(a_l, seam, h_l)
+        tail = jnp.where(a_r, seam, t_r)
+        inner = s_l + s_r + jnp.where(a_l | a_r, 0.0, seam)
+        return a_l & a_r, head, tail, inner
 
-    return jax.vmap(one)(jnp.asarray(thresholds_n, f_n.dtype))
+    def sample(j):  # one sample as a stretch: all above, head = tail = its excess, nothing inside
+        return above[..., j], peak[..., j], peak[..., j], jnp.zeros_like(peak[..., j])
+
+    seg = sample(0)
+    for j in range(1, LEAF):  # the first levels as a fold along contiguous samples (measured faster)
+        seg = join(seg, sample(j))
+    while seg[0].shape[1] > 1:
+        if seg[0].shape[1] % 2:
+            seg = jax.tree.map(lambda x: jnp.pad(x, ((0, 0), (0, 1))), seg)
+        seg = join(jax.tree.map(lambda x: x[:, 0::2], seg), jax.tree.map(lambda x: x[:, 1::2], seg))
+    a, head, tail, inner = (x[:, 0] for x in seg)
+    return inner + head + jnp.where(a, 0.0, tail)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -272,11 +272,14 @@ def check_conditions(check: PairInputs, cond: dict):
     ], axis=-1)
 
 
-def flight_scenario(key, flight_index, cfg: CampaignConfig):
+def flight_scenario(key, flight_index, cfg: CampaignConfig, windows=True, checks=True):
     """The scenario of one flight of one aircraft: usage track, usage, and the inputs of its records.
 
     Depends only on the flight's key and index (the environment does not depend on the faults), so
-    all flights of a chunk are generated in parallel.
+    all flights of a chunk are generated in parallel. ``windows`` / ``checks`` (Python or traced
+    bools, not batched over aircraft): whether the flight's windows / checks are flown; where they
+    are not (a sparse schedule), their inputs and conditions are zeros and are not generated (a
+    `lax.cond`), which leaves every other output and the keys unchanged.
 
     **Returns:** dict with the window and check inputs (`PairInputs` ``(K, T_w)``, ``(4, T_c)``), their
     sensor-noise keys, conditions ``W_w`` ``(K, n_W)`` / ``W_c`` ``(4, n_W)``, start times ``t_w`` /
@@ -285,9 +288,18 @@ def flight_scenario(key, flight_index, cfg: CampaignConfig):
     s, dtype = cfg.scenario, cfg.jnp_dtype
     k_flight, k_win, k_check, k_nw, k_nc = jax.random.split(key, 5)
     flight = S.sample_flight(k_flight, s, dtype)
-    win = S.window_inputs(k_win, flight, s, flight_index)
-    check = S.preflight_inputs(k_check, s, dtype)
     cond = S.preflight_conditions(k_check, s, dtype)
+
+    def window_records():
+        win = S.window_inputs(k_win, flight, s, flight_index)
+        return win, window_conditions(flight, win, s)
+
+    def check_records():
+        check = S.preflight_inputs(k_check, s, dtype)
+        return check, check_conditions(check, cond)
+
+    win, W_w = _generated_if(windows, window_records)
+    check, W_c = _generated_if(checks, check_records)
     summary = S.usage_summary(flight, s)
     exc = gust_exceedances(flight.usage.f_dist_n, cfg.gust_exceedance_n)
     summary["gust_exceedances"] = exc
@@ -295,10 +307,21 @@ def flight_scenario(key, flight_index, cfg: CampaignConfig):
     return dict(
         win=win, check=check,
         key_w=jax.random.split(k_nw, s.windows.count), key_c=jax.random.split(k_nc, S.N_CONFIGURATIONS),
-        W_w=window_conditions(flight, win, s), W_c=check_conditions(check, cond),
+        W_w=W_w, W_c=W_c,
         t_w=flight.usage.time_s[i0], t_c=cond["t_start_s"],
         summary=summary, inc=flight_usage(summary, exc, flight_index % 2, flight, s),
     )
+
+
+def _generated_if(flag, make):
+    """``make()`` where ``flag`` holds, zeros of its shapes where it does not (not generated)."""
+    if flag is True:
+        return make()
+
+    def zeros():
+        return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(make))
+
+    return zeros() if flag is False else jax.lax.cond(flag, make, zeros)
 
 
 def advance(models, faults, usage: UsageState, inc: dict, flight_index, laws: "FaultLaws"):
@@ -387,10 +410,21 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
     n_c, k_w = cfg.chunk, cfg.scenario.windows.count
     status = jax.vmap(laws.status)
 
-    # The usage/fault phase: lax.scan over the chunk's flights, vmap over aircraft.
-    def one_flight(st: FleetState, _):
+    # The usage/fault phase: lax.scan over the chunk's flights, vmap over aircraft; the inputs of
+    # records a sparse schedule does not fly are not generated.
+    def flown(slots):
+        if slots is None:
+            return None
+        m = np.zeros((n_c,), bool)
+        m[np.asarray(slots, np.int64)] = True
+        return jnp.asarray(m)
+
+    def one_flight(st: FleetState, on):
+        w_on, c_on = on
+        w_on = True if w_on is None else w_on
+        c_on = True if c_on is None else c_on
         keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)  # (A, 2): next key, this flight's key
-        out = jax.vmap(flight_scenario, in_axes=(0, None, None))(keys[:, 1], st.flight, cfg)
+        out = jax.vmap(flight_scenario, in_axes=(0, None, None, None, None))(keys[:, 1], st.flight, cfg, w_on, c_on)
         inc = out.pop("inc")
         faults, usage = jax.vmap(advance, in_axes=(0, 0, 0, 0, None, None))(
             models, st.faults, st.usage, inc, st.flight, laws)
@@ -408,7 +442,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
                          active=st.active & ~jnp.any(fails, axis=-1))
         return nxt, out
 
-    state, per = jax.lax.scan(one_flight, state, None, length=n_c)
+    state, per = jax.lax.scan(one_flight, state, (flown(window_slots), flown(check_slots)), length=n_c)
     flight_idx = per.pop("flight")
     # (C, A, ...) -> (A, C, ...): aircraft-major, so that sharding the flattened batch splits aircraft.
     per = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), per)

@@ -137,6 +137,8 @@ class UsageTrack(eqx.Module):
     n_cmd_small: Int[Array, " N"]  # small random commands starting in the sample
     n_cmd_large: Int[Array, " N"]  # large random commands starting in the sample
     cmd_travel_m: Float[Array, " N"]  # Σ 2|A| of random commands starting in the sample [m]
+    event_amplitude_m: Float[Array, "N M"]  # signed amplitude of each random command slot, 0 if none [m]
+    event_duration_s: Float[Array, "N M"]  # duration of each random command slot [s]
 
 
 class Flight(eqx.Module):
@@ -315,6 +317,8 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
         n_cmd_small=jnp.sum(events.active & ~events.large, axis=-1).astype(jnp.int32) * v.astype(jnp.int32),
         n_cmd_large=jnp.sum(events.large, axis=-1).astype(jnp.int32) * v.astype(jnp.int32),
         cmd_travel_m=travel * vf,
+        event_amplitude_m=jnp.where(events.active, events.amplitude_m, 0.0),
+        event_duration_s=events.duration_s,
     )
 
 
