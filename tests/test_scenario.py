@@ -164,8 +164,8 @@ def test_k_load_profile_follows_paper_law(flight, settings):
 def test_command_event_statistics_match_settings():
     c = sc.defaults().commands
     n, dt, rate = 200_000, 0.1, 5.0
-    ev = jax.jit(jax.vmap(lambda i: cm.sample_events(jax.random.key(5), i, i.astype(jnp.float64) * dt, rate, dt, c)))(
-        jnp.arange(n, dtype=jnp.int32))
+    t0 = dt * jnp.arange(n, dtype=jnp.float64)
+    ev = jax.jit(lambda t: cm.track_events(jax.random.key(5), t, jnp.full_like(t, rate), dt, c))(t0)
     active, large = np.asarray(ev.active), np.asarray(ev.large)
     amp, dur = np.abs(np.asarray(ev.amplitude_m)), np.asarray(ev.duration_s)
     n_ev = active.sum()
@@ -198,14 +198,15 @@ def test_usage_counts_match_phase_rates_and_regenerated_events(flight, settings)
     share = np.asarray(u.n_cmd_large).sum() / counts.sum()
     assert abs(share - c.large_fraction) < 0.03
     assert counts[ph == -1].sum() == 0
-    # the windows regenerate exactly the usage track's events from the flight's event key
+    # the track's events are those of the flight's event key; each starts inside its sample
     dt = 1.0 / settings.usage_rate_hz
-    idx = np.flatnonzero(counts)[:20]
-    for i in idx:
-        e = cm.sample_events(flight.event_key, jnp.asarray(i, jnp.int32), u.time_s[i],
-                             cm.phase_event_rate(u.phase[i], c, jnp.float64), dt, c)
-        assert int(e.active.sum()) == counts[i]
-        assert int(e.large.sum()) == int(u.n_cmd_large[i])
+    e = cm.track_events(flight.event_key, u.time_s, cm.phase_event_rate(u.phase, c, jnp.float64), dt, c)
+    np.testing.assert_array_equal(np.asarray(e.active).sum(axis=1), counts)
+    np.testing.assert_array_equal(np.asarray(e.large).sum(axis=1), np.asarray(u.n_cmd_large))
+    np.testing.assert_allclose(np.where(e.active, e.amplitude_m, 0.0), u.event_amplitude_m, rtol=1e-12, atol=0)
+    on = np.asarray(e.active)
+    rel = (np.asarray(u.event_onset_s) - np.asarray(u.time_s)[:, None])[on]
+    assert rel.min() >= 0.0 and rel.max() < dt
 
 
 def test_usage_summary(flight, settings):

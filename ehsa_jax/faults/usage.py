@@ -10,7 +10,7 @@ carries the load and the current), per aircraft where they do not (gusts).
   follows the rod speed the loop demands, i ≈ v / (K_v g_L), g_L = sqrt(1 − sgn(v) F_A/(A Δp))
   (flow under load), clipped at the current limit. The slow part comes from the basic and FCC
   gust commands of the track (central difference); each random command of the variable sequence
-  (the usage track's own events, which the windows regenerate from the flight's event key) adds a rise and a
+  (the usage track's own events, the same the windows see) adds a rise and a
   fall of peak speed min(π|A|/(2 r), rate limit), r = edge_fraction · duration, attenuated by the
   position loop as a first-order lag at the loop bandwidth ω_c: 1/sqrt(1 + (π/(r ω_c))²). The
   standby valve carries only its null current: its spring sees no cycles above the gate.

@@ -4,7 +4,7 @@
   a phase trim level (climb/cruise/descent), the take-off rotation and the landing flare, and
   ``turns_per_climb_descent`` standard turns in climb and in descent (roll-in pulse, 60 s in the
   turn, roll-out pulse of opposite sign; turn direction alternates).
-- **x_v, variable sequence** (`sample_events`, `variable_command`): random commands that differ in
+- **x_v, variable sequence** (`track_events`, `sum_pulses`): random commands that differ in
   every flight. Paper §6.1: "most of the time ... commands of very small amplitude and duration,
   occurring randomly. Large commands are seldom given". Events arrive as a Poisson process whose
   rate depends on the phase; each event is *small* (|A| exponential with mean
@@ -14,10 +14,11 @@
 - **x_l, FCC gust response** (`gust_command`): the flight control computer counters the incidence
   change of a gust: x_l = -G r_h LPF(w_g/V), a first-order lag ``fcc_lag_s`` of gain G = ``fcc_gust_gain``.
 
-Random events are drawn per *usage-track sample* i with the key ``fold_in(event_key, i)``, at most
-``max_events_per_sample`` per sample (the Poisson count is truncated, P ≈ (λΔt)^{M+1}/(M+1)!). The
-usage track counts them over the whole flight; a high-fidelity window regenerates exactly the same
-events for its samples, so windows and usage agree. The sum is rate limited (FCC rate limiter) and
+Random events are drawn per *usage-track sample*, at most ``max_events_per_sample`` M per sample
+(the Poisson count is truncated, P ≈ (λΔt)^{M+1}/(M+1)!), for the whole track at once from the
+flight's event key (`track_events`: 1 + 5M uniforms per sample in one call). The usage track keeps
+them; a high-fidelity window takes the events of its samples from the track, so windows and usage
+agree. The sum is rate limited (FCC rate limiter) and
 clipped to the stroke less a margin (`limit_command`).
 """
 
@@ -72,27 +73,29 @@ def _poisson_truncated(u, lam, m: int):
     return count
 
 
-def sample_events(
-    event_key, sample_index: Int[Array, ""], t0_s, rate_per_s, dt_s: float, c: CommandSettings
-) -> CommandEvents:
-    """Random command events starting in one usage-track sample [t0, t0 + dt).
+def uniforms_per_sample(c: CommandSettings) -> int:
+    """Uniform numbers one usage sample's events take: the count, then M each of onset, size class,
+    sign, amplitude and duration."""
+    return 1 + 5 * c.max_events_per_sample
 
-    **Arguments:** ``event_key`` the flight's event key; ``sample_index`` i (the key is
-    ``fold_in(event_key, i)``); ``t0_s`` sample start [s]; ``rate_per_s`` Poisson rate λ [1/s];
-    ``dt_s`` usage sample interval [s].
 
-    **Returns:** `CommandEvents` with ``max_events_per_sample`` slots ``(M,)``.
+def events_from_uniforms(u: Float[Array, "*n U"], t0_s, rate_per_s, dt_s: float, c: CommandSettings) -> CommandEvents:
+    """The random command events starting in usage samples [t0, t0 + dt) from their uniforms.
+
+    **Arguments:** ``u`` ``(*n, uniforms_per_sample(c))`` in [0, 1); ``t0_s`` sample starts ``(*n,)``
+    [s]; ``rate_per_s`` Poisson rate λ ``(*n,)`` [1/s]; ``dt_s`` usage sample interval [s].
+
+    **Returns:** `CommandEvents` with ``max_events_per_sample`` slots ``(*n, M)``.
     """
     m = c.max_events_per_sample
-    dtype = jnp.result_type(t0_s)
-    k = jax.random.fold_in(event_key, sample_index)
-    k_n, k_t, k_l, k_s, k_a, k_d = jax.random.split(k, 6)
-    n = _poisson_truncated(jax.random.uniform(k_n, (), dtype), rate_per_s * dt_s, m)
-    active = jnp.arange(m, dtype=jnp.int32) < n
-    onset = t0_s + dt_s * jax.random.uniform(k_t, (m,), dtype)
-    large = jax.random.bernoulli(k_l, c.large_fraction, (m,))
-    sign = jnp.where(jax.random.bernoulli(k_s, 0.5, (m,)), 1.0, -1.0).astype(dtype)
-    ua, ud = jax.random.uniform(k_a, (m,), dtype), jax.random.uniform(k_d, (m,), dtype)
+    dtype = u.dtype
+    t0_s = jnp.asarray(t0_s, dtype)[..., None]
+    n = _poisson_truncated(u[..., 0], jnp.asarray(rate_per_s, dtype) * dt_s, m)
+    u_t, u_l, u_s, ua, ud = (u[..., 1 + j * m:1 + (j + 1) * m] for j in range(5))
+    active = jnp.arange(m, dtype=jnp.int32)[(None,) * n.ndim] < n[..., None]
+    onset = t0_s + dt_s * u_t
+    large = u_l < c.large_fraction
+    sign = jnp.where(u_s < 0.5, 1.0, -1.0).astype(dtype)
     small_amp = jnp.minimum(-c.small_amplitude_m * jnp.log1p(-ua), c.small_amplitude_max_m)
     large_amp = c.large_amplitude_min_m + (c.large_amplitude_max_m - c.large_amplitude_min_m) * ua
     small_dur = c.small_duration_min_s + (c.small_duration_max_s - c.small_duration_min_s) * ud
@@ -104,6 +107,15 @@ def sample_events(
         large=large & active,
         active=active,
     )
+
+
+def track_events(event_key, t0_s: Float[Array, " N"], rate_per_s: Float[Array, " N"], dt_s: float,
+                 c: CommandSettings) -> CommandEvents:
+    """Random command events of every usage sample of a flight, ``(N, M)`` (module doc), from the
+    flight's ``event_key``: one bulk draw of ``(N, uniforms_per_sample(c))`` uniforms."""
+    dtype = jnp.result_type(t0_s)
+    u = jax.random.uniform(event_key, (t0_s.shape[0], uniforms_per_sample(c)), dtype)
+    return events_from_uniforms(u, t0_s, rate_per_s, dt_s, c)
 
 
 def pulse(t_rel_s: Float[Array, "*n"], duration_s, edge_fraction: float) -> Float[Array, "*n"]:

@@ -137,12 +137,13 @@ class UsageTrack(eqx.Module):
     n_cmd_small: Int[Array, " N"]  # small random commands starting in the sample
     n_cmd_large: Int[Array, " N"]  # large random commands starting in the sample
     cmd_travel_m: Float[Array, " N"]  # Σ 2|A| of random commands starting in the sample [m]
-    event_amplitude_m: Float[Array, "N M"]  # signed amplitude of each random command slot, 0 if none [m]
-    event_duration_s: Float[Array, "N M"]  # duration of each random command slot [s]
+    event_onset_s: Float[Array, "N M"]  # onset of each random command slot (M per sample) [s]
+    event_amplitude_m: Float[Array, "N M"]  # signed amplitude of each slot, 0 where no command [m]
+    event_duration_s: Float[Array, "N M"]  # duration of each slot [s]
 
 
 class Flight(eqx.Module):
-    """A flight: its plan, its usage track, and the key that regenerates its random commands."""
+    """A flight: its plan, its usage track (random commands included), and the key of its random commands."""
 
     plan: FlightPlan
     usage: UsageTrack
@@ -266,7 +267,7 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
     """The usage track of a plan at ``usage_rate_hz``, ``settings.n_usage`` samples (module doc).
 
     **Arguments:** ``key`` for turbulence and pressure fluctuations; ``event_key`` for the random
-    commands (kept in `Flight` so the windows regenerate the same events).
+    commands (`commands.track_events`; the windows take their events from the track).
     """
     n, dt = settings.n_usage, 1.0 / settings.usage_rate_hz
     dtype = plan.air_time_s.dtype
@@ -283,9 +284,7 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
     k_law = loads.load_stiffness(tr["s_load"], air, ls)
     temp_f = fluid_temperature_track(tr, plan, dt, settings)
     ps, pr = env.slow_pressures(k_press, n, dt, plan.p_supply_offset_pa, plan.p_return_offset_pa, es, dtype)
-    events = jax.vmap(lambda i, t0, r: cmd.sample_events(event_key, i, t0, r, dt, c))(
-        jnp.arange(n, dtype=jnp.int32), t, cmd.phase_event_rate(tr["phase"], c, dtype)
-    )
+    events = cmd.track_events(event_key, t, cmd.phase_event_rate(tr["phase"], c, dtype), dt, c)
     basic = cmd.basic_events(plan.t_takeoff_s, plan.t_top_of_climb_s, plan.t_top_of_descent_s, plan.t_landing_s, c)
     x_b = cmd.basic_command(t, tr["phase"], basic, c)
     incidence = jnp.where(air > 0, gust_across(gust, ts) / jnp.maximum(tr["tas_m_per_s"], 1.0), 0.0)
@@ -317,6 +316,7 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
         n_cmd_small=jnp.sum(events.active & ~events.large, axis=-1).astype(jnp.int32) * v.astype(jnp.int32),
         n_cmd_large=jnp.sum(events.large, axis=-1).astype(jnp.int32) * v.astype(jnp.int32),
         cmd_travel_m=travel * vf,
+        event_onset_s=events.onset_s,
         event_amplitude_m=jnp.where(events.active, events.amplitude_m, 0.0),
         event_duration_s=events.duration_s,
     )

@@ -5,8 +5,8 @@ i₀), so that it continues the flight's own realisation:
 - the trajectory (phase, h, V, q̄, s) is evaluated from the plan at every tick (`flight.trajectory`);
 - the Dryden state at tick 0 is the usage track's state at i₀ and is advanced exactly at the
   controller step (so the window's gusts are the 1 kHz refinement of the usage gusts);
-- the random commands are the usage track's own events (`commands.sample_events` with the flight's
-  event key, for the samples from i₀ - lookback to the window end), plus the basic sequence, plus
+- the random commands are the usage track's own events (`commands.track_events`, for the samples
+  from i₀ - lookback to the window end), plus the basic sequence, plus
   the FCC gust response started from the usage filter output at i₀; rate limited and clipped
   (the rate limiter starts at the window's first target value: no history before the window);
 - fluid temperature and slow pressures are interpolated from the usage track; ripple, demand dip and
@@ -61,7 +61,7 @@ def one_window(key, flight: Flight, i0, settings: ScenarioSettings) -> dict[str,
     """Fields of one window starting at usage sample ``i0`` (see module doc), each ``(T,)``."""
     u, plan = flight.usage, flight.plan
     c, ls, ts, es = settings.commands, settings.loads, settings.turbulence, settings.environment
-    rate_u, dt_u = settings.usage_rate_hz, 1.0 / settings.usage_rate_hz
+    rate_u = settings.usage_rate_hz
     dt = 1.0 / settings.windows.rate_hz
     n = settings.n_window_ticks
     dtype = u.time_s.dtype
@@ -80,8 +80,9 @@ def one_window(key, flight: Flight, i0, settings: ScenarioSettings) -> dict[str,
     idx = i0 - lookback + jnp.arange(lookback + n_samp, dtype=jnp.int32)
     ok = (idx >= 0) & (idx < u.time_s.shape[0])
     idx_c = jnp.clip(idx, 0, u.time_s.shape[0] - 1)
-    rates = jnp.where(ok, cmd.phase_event_rate(u.phase[idx_c], c, dtype), 0.0)
-    events = jax.vmap(lambda i, r: cmd.sample_events(flight.event_key, i, i.astype(dtype) * dt_u, r, dt_u, c))(idx_c, rates)
+    amp = jnp.where(ok[:, None], u.event_amplitude_m[idx_c], 0.0)
+    events = cmd.CommandEvents(onset_s=u.event_onset_s[idx_c], amplitude_m=amp, duration_s=u.event_duration_s[idx_c],
+                               large=jnp.zeros(amp.shape, bool), active=amp != 0.0)
     x_v = cmd.sum_pulses(t, events, c.edge_fraction)
     basic = cmd.basic_events(plan.t_takeoff_s, plan.t_top_of_climb_s, plan.t_top_of_descent_s, plan.t_landing_s, c)
     x_b = cmd.basic_command(t, tr["phase"], basic, c)
@@ -114,7 +115,7 @@ def window_inputs(key, flight: Flight, settings: ScenarioSettings, flight_index)
 
     **Arguments:**
     - ``key``: PRNG key for what is new at the controller rate (turbulence refinement, ripple phase,
-      vibration); the commands come from the flight's own event key.
+      vibration); the random commands come from the flight's usage track.
     - ``flight``: the `Flight` (plan, usage track, event key) from `flight.sample_flight`.
     - ``settings``: static `ScenarioSettings` (K, window length and rate).
     - ``flight_index``: index of the flight in the aircraft's life (int, may be traced); sets the
