@@ -383,6 +383,24 @@ def test_lives_of_rod_end_wear_span_8000_to_20000_fh():
 # More usage, more growth
 
 
+def test_flight_measures_only_the_groups_asked_for(flight, measures):
+    fl, s = flight
+    _, full = measures
+    assert FLT.usage_measures(["backlash"]) == ("bearing",)
+    assert FLT.usage_measures(["jet_pipe", "crack"]) == ("spring", "gust")
+    assert FLT.usage_measures(FLT.MODES) == U.MEASURES
+    part = jax.jit(lambda f: U.flight_measures(f, s, 0, measures=("bearing", "gust")))(fl)
+    assert set(part) == set(full)
+    for key in ("bearing_work_nm", "gust_excess_n"):
+        np.testing.assert_allclose(part[key], full[key], rtol=1e-12)
+        assert np.all(np.asarray(full[key]) >= 0) and float(jnp.sum(full[key])) > 0
+    for key in ("spring_cycles", "spring_range_sum_a", "magnet_excess_ks", "magnet_temp_max_k"):
+        assert part[key].shape == full[key].shape and not np.any(np.asarray(part[key]))
+        assert np.any(np.asarray(full[key]))
+    with pytest.raises(ValueError, match="unknown usage measures.*allowed: spring, magnet, gust, bearing"):
+        U.flight_measures(fl, s, 0, measures=("wear",))
+
+
 def test_more_usage_grows_each_fault_more(flight, measures):
     fl, s = flight
     f, base = measures

@@ -29,3 +29,4 @@ from .models import fault_status as fault_status
 from .models import grow as grow
 from .models import healthy_models as healthy_models
 from .models import sample_fault_models as sample_fault_models
+from .models import usage_measures as usage_measures

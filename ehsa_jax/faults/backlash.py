@@ -46,6 +46,7 @@ class RodEndWear(AbstractFault):
     bearing_area_m2: Float[Array, "*a 2"]
 
     field: ClassVar[str] = "backlash_m"
+    measure: ClassVar[str] = "bearing"
     failure_fraction: ClassVar[float] = 1.0
     max_size: ClassVar[float] = 4.0e-3
 

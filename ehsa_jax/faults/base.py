@@ -67,6 +67,7 @@ class AbstractFault(eqx.Module):
     critical: eqx.AbstractVar[Float[Array, "*a 2"]]
 
     field: ClassVar[str]
+    measure: ClassVar[str]  # the usage measure its growth law reads (`usage.MEASURES`)
     failure_fraction: ClassVar[float]
     max_size: ClassVar[float]
 

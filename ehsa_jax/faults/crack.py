@@ -155,6 +155,7 @@ class SpringCrack(AbstractFault):
     dk_th_mpa: float = eqx.field(static=True, default=1.0)
 
     field: ClassVar[str] = "crack_m"
+    measure: ClassVar[str] = "spring"
     failure_fraction: ClassVar[float] = 0.3
     max_size: ClassVar[float] = 0.9 * BLADE.thickness_m
 

@@ -86,6 +86,7 @@ class MagnetDemagnetization(AbstractFault):
     rate: Float[Array, "*a 2"]
 
     field: ClassVar[str] = "demag"
+    measure: ClassVar[str] = "magnet"
     failure_fraction: ClassVar[float] = 0.8
     max_size: ClassVar[float] = 0.9
 

@@ -81,6 +81,7 @@ class JetPipeDistortion(AbstractFault):
     compliance_k: Float[Array, "*a 2"]
 
     field: ClassVar[str] = "jet_offset_m"
+    measure: ClassVar[str] = "gust"
     failure_fraction: ClassVar[float] = 1.0
     max_size: ClassVar[float] = 30.0e-6
 

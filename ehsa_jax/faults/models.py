@@ -36,6 +36,15 @@ CLASSES: dict[str, type[AbstractFault]] = {
 }
 
 
+def usage_measures(modes) -> tuple[str, ...]:
+    """The usage measures (`ehsa_jax.faults.usage.MEASURES`, in that order) the growth laws of
+    ``modes`` read: what a campaign flying only those modes needs to compute."""
+    from .usage import MEASURES
+
+    need = {CLASSES[m].measure for m in modes}
+    return tuple(m for m in MEASURES if m in need)
+
+
 class FaultModels(eqx.Module):
     """The fault models of one aircraft (leaves ``(2,)``) or a fleet (``(A, 2)``), in the order of
     `T_VARS`."""

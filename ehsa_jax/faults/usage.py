@@ -64,6 +64,9 @@ STACK = 512
 """Capacity of the rainflow stack (the residue of a flight stays far below; overflow is flagged)."""
 MAGNET_T0_GRID_K = tuple(float(t) for t in np.arange(290.0, 400.01, 2.5))
 GUST_THRESHOLD_GRID_N = tuple(float(f) for f in np.geomspace(1.0e3, 6.4e4, 25))
+MEASURES = ("spring", "magnet", "gust", "bearing")
+"""The measure groups of `flight_measures`: the spring-moment rainflow (crack), the magnet's thermal
+excess (demagnetization), the gust excess (jet pipe), the bearing work (rod-end wear)."""
 
 
 @dataclass(frozen=True)
@@ -366,8 +369,13 @@ def bearing_work(cur: dict, settings: ScenarioSettings, active, k: UsageConstant
     return jnp.where(jnp.arange(2, dtype=jnp.asarray(active).dtype) == active, w_active, w_standby)
 
 
-def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: UsageConstants = CONSTANTS):
+def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: UsageConstants = CONSTANTS,
+                    measures: tuple[str, ...] = MEASURES):
     """The usage measures of one flight that the fault laws need (module doc).
+
+    ``measures``: the groups of `MEASURES` to compute; the others are returned as zeros of their
+    shapes (a campaign that flies only some fault modes skips what their laws do not read,
+    `ehsa_jax.faults.usage_measures`).
 
     **Returns:** dict of
     - ``spring_cycles`` ``(2, B)`` rainflow cycles of each valve's current per range bin [-];
@@ -375,25 +383,39 @@ def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: Usage
     - ``magnet_excess_ks`` ``(2, G_T)`` ∫⟨T_m − T0⟩ dt on `MAGNET_T0_GRID_K` [K s];
     - ``gust_excess_n`` ``(G_F,)`` Σ peak excess of +F_d over `GUST_THRESHOLD_GRID_N` [N];
     - ``bearing_work_nm`` ``(2,)`` Σ |F| R_b |Δψ| [N m];
-    - ``rainflow_overflow`` () bool (not accumulated).
+    - ``rainflow_overflow`` () bool (not accumulated);
+    - ``magnet_temp_max_k`` ``(2,)`` [K] (per flight, not accumulated).
     """
+    unknown = set(measures) - set(MEASURES)
+    if unknown:
+        raise ValueError(f"unknown usage measures {sorted(unknown)}; allowed: {', '.join(MEASURES)}")
     u = flight.usage
+    dtype = u.time_s.dtype
     dt = 1.0 / settings.usage_rate_hz
     cur = valve_current(flight, settings, k)
-    counts, sums, over = spring_cycles(cur, u.valid)
     is_active = jnp.arange(2, dtype=jnp.asarray(active).dtype) == active
-    spring_counts = jnp.where(is_active[:, None], counts, 0.0)
-    spring_sums = jnp.where(is_active[:, None], sums, 0.0)
-    r_coil = k.coil_r20_ohm * (1.0 + 0.00393 * (u.temp_fluid_k - 293.15))
-    ms = cur["i_slow"] ** 2 + jnp.sum(cur["i_event"] ** 2 * jnp.minimum(cur["edge_s"] / dt, 1.0), axis=-1)
-    power = jnp.where(is_active[:, None], (r_coil * ms)[None, :], 0.0)
-    t_fluid = jnp.where(u.valid, u.temp_fluid_k, u.temp_fluid_k[0])
-    t_amb = jnp.where(u.valid, u.temp_ambient_k, u.temp_ambient_k[0])
-    temps = jax.vmap(lambda p: magnet_temperature(t_fluid, t_amb, p, dt, t_amb[0], k))(power)
-    excess = jax.vmap(lambda t: excess_integral(t, u.valid, MAGNET_T0_GRID_K, dt))(temps)
-    gust = exceedance_excess(u.f_dist_n, u.valid, GUST_THRESHOLD_GRID_N)
-    return dict(
-        spring_cycles=spring_counts, spring_range_sum_a=spring_sums, magnet_excess_ks=excess,
-        gust_excess_n=gust, bearing_work_nm=bearing_work(cur, settings, active, k), rainflow_overflow=over,
-        magnet_temp_max_k=jnp.max(jnp.where(u.valid[None, :], temps, 0.0), axis=-1),
+    n_b, n_t, n_f = N_RANGE_BINS, len(MAGNET_T0_GRID_K), len(GUST_THRESHOLD_GRID_N)
+    out = dict(
+        spring_cycles=jnp.zeros((2, n_b), dtype), spring_range_sum_a=jnp.zeros((2, n_b), dtype),
+        magnet_excess_ks=jnp.zeros((2, n_t), dtype), gust_excess_n=jnp.zeros((n_f,), dtype),
+        bearing_work_nm=jnp.zeros((2,), dtype), rainflow_overflow=jnp.zeros((), bool),
+        magnet_temp_max_k=jnp.zeros((2,), dtype),
     )
+    if "spring" in measures:
+        counts, sums, over = spring_cycles(cur, u.valid)
+        out.update(spring_cycles=jnp.where(is_active[:, None], counts, 0.0),
+                   spring_range_sum_a=jnp.where(is_active[:, None], sums, 0.0), rainflow_overflow=over)
+    if "magnet" in measures:
+        r_coil = k.coil_r20_ohm * (1.0 + 0.00393 * (u.temp_fluid_k - 293.15))
+        ms = cur["i_slow"] ** 2 + jnp.sum(cur["i_event"] ** 2 * jnp.minimum(cur["edge_s"] / dt, 1.0), axis=-1)
+        power = jnp.where(is_active[:, None], (r_coil * ms)[None, :], 0.0)
+        t_fluid = jnp.where(u.valid, u.temp_fluid_k, u.temp_fluid_k[0])
+        t_amb = jnp.where(u.valid, u.temp_ambient_k, u.temp_ambient_k[0])
+        temps = jax.vmap(lambda p: magnet_temperature(t_fluid, t_amb, p, dt, t_amb[0], k))(power)
+        out.update(magnet_excess_ks=jax.vmap(lambda t: excess_integral(t, u.valid, MAGNET_T0_GRID_K, dt))(temps),
+                   magnet_temp_max_k=jnp.max(jnp.where(u.valid[None, :], temps, 0.0), axis=-1))
+    if "gust" in measures:
+        out.update(gust_excess_n=exceedance_excess(u.f_dist_n, u.valid, GUST_THRESHOLD_GRID_N))
+    if "bearing" in measures:
+        out.update(bearing_work_nm=bearing_work(cur, settings, active, k))
+    return out

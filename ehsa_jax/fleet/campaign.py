@@ -152,6 +152,8 @@ class FaultLaws:
     - ``apply(params, faults) -> PairParams`` for one pair.
     - ``healthy_models(n_aircraft, dtype)`` and ``sample_models(key, spec, n_aircraft, dtype)`` (None
       when no fault model is available).
+    - ``usage_measures(modes) -> tuple`` the usage measure groups the laws of ``modes`` read
+      (`ehsa_jax.faults.usage_measures`; None: every group).
     """
 
     grow: Callable
@@ -159,6 +161,7 @@ class FaultLaws:
     apply: Callable
     healthy_models: Callable
     sample_models: Callable | None = None
+    usage_measures: Callable | None = None
 
 
 def _healthy_grow(models, faults, usage, flight_usage, flight_index):
@@ -193,7 +196,7 @@ def fault_laws() -> FaultLaws:
             raise
         return HEALTHY_LAWS
     return FaultLaws(grow=FLT.grow, status=FLT.fault_status, apply=FLT.apply_faults, healthy_models=FLT.healthy_models,
-                     sample_models=FLT.sample_fault_models)
+                     sample_models=FLT.sample_fault_models, usage_measures=FLT.usage_measures)
 
 
 def fault_array(faults) -> jax.Array:
@@ -272,14 +275,15 @@ def check_conditions(check: PairInputs, cond: dict):
     ], axis=-1)
 
 
-def flight_scenario(key, flight_index, cfg: CampaignConfig, windows=True, checks=True):
+def flight_scenario(key, flight_index, cfg: CampaignConfig, windows=True, checks=True, measures=None):
     """The scenario of one flight of one aircraft: usage track, usage, and the inputs of its records.
 
     Depends only on the flight's key and index (the environment does not depend on the faults), so
     all flights of a chunk are generated in parallel. ``windows`` / ``checks`` (Python or traced
     bools, not batched over aircraft): whether the flight's windows / checks are flown; where they
     are not (a sparse schedule), their inputs and conditions are zeros and are not generated (a
-    `lax.cond`), which leaves every other output and the keys unchanged.
+    `lax.cond`), which leaves every other output and the keys unchanged. ``measures``: the usage
+    measure groups computed (`ehsa_jax.faults.usage.flight_measures`; None: all).
 
     **Returns:** dict with the window and check inputs (`PairInputs` ``(K, T_w)``, ``(4, T_c)``), their
     sensor-noise keys, conditions ``W_w`` ``(K, n_W)`` / ``W_c`` ``(4, n_W)``, start times ``t_w`` /
@@ -309,7 +313,8 @@ def flight_scenario(key, flight_index, cfg: CampaignConfig, windows=True, checks
         key_w=jax.random.split(k_nw, s.windows.count), key_c=jax.random.split(k_nc, S.N_CONFIGURATIONS),
         W_w=W_w, W_c=W_c,
         t_w=flight.usage.time_s[i0], t_c=cond["t_start_s"],
-        summary=summary, inc=flight_usage(summary, exc, flight_index % 2, flight, s),
+        summary=summary, inc=flight_usage(summary, exc, flight_index % 2, flight, s,
+                                          **({} if measures is None else dict(measures=measures))),
     )
 
 
@@ -389,13 +394,15 @@ def _simulate_records(params, inputs, keys, segments, cfg: CampaignConfig, mesh)
 
 
 def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConfig, laws: FaultLaws | None = None,
-              mesh=None, window_slots: tuple[int, ...] | None = None, check_slots: tuple[int, ...] | None = None):
+              mesh=None, window_slots: tuple[int, ...] | None = None, check_slots: tuple[int, ...] | None = None,
+              measures: tuple[str, ...] | None = None):
     """``cfg.chunk`` flights of the whole fleet (module doc): ``(state, out)``.
 
     **Arguments:** ``fleet`` `PairParams` with leading axis A; ``models`` the fault models ``(A, 2)``
     (None without fault models); ``state`` `FleetState` before the chunk; ``laws`` `FaultLaws`
     (default `fault_laws`); ``window_slots`` / ``check_slots``: the flights of the chunk (0..C−1)
-    whose windows / checks are simulated (None: all; the sparse schedule of the module doc).
+    whose windows / checks are simulated (None: all; the sparse schedule of the module doc);
+    ``measures`` the usage measure groups computed (None: all; `flight_scenario`).
 
     **Returns:** the state after the chunk and the chunk's results, leaves ``(A, C, ...)``:
     ``moments_w`` `Moments` ``(A, C, K)``, ``moments_c`` ``(A, C, 4)`` (zeros where not flown),
@@ -424,7 +431,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         w_on = True if w_on is None else w_on
         c_on = True if c_on is None else c_on
         keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)  # (A, 2): next key, this flight's key
-        out = jax.vmap(flight_scenario, in_axes=(0, None, None, None, None))(keys[:, 1], st.flight, cfg, w_on, c_on)
+        out = jax.vmap(lambda k: flight_scenario(k, st.flight, cfg, w_on, c_on, measures))(keys[:, 1])
         inc = out.pop("inc")
         faults, usage = jax.vmap(advance, in_axes=(0, 0, 0, 0, None, None))(
             models, st.faults, st.usage, inc, st.flight, laws)
@@ -480,7 +487,8 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
 _JITTED: dict = {}
 
 
-def chunk_function(cfg: CampaignConfig, laws: FaultLaws | None = None, mesh=None, window_slots=None, check_slots=None):
+def chunk_function(cfg: CampaignConfig, laws: FaultLaws | None = None, mesh=None, window_slots=None, check_slots=None,
+                   measures=None):
     """The jitted `run_chunk` for ``cfg`` (memoised: one compilation per chunk shape, scenario, laws,
     schedule variant and mesh); called as ``fn(fleet, models, state)``.
 
@@ -491,11 +499,11 @@ def chunk_function(cfg: CampaignConfig, laws: FaultLaws | None = None, mesh=None
     laws = fault_laws() if laws is None else laws
     key_cfg = dataclasses.replace(cfg, seed=0, flights=cfg.chunk, checkpoint_every=0, test_aircraft=(), source="",
                                   spreads=(), pair="", shard=False, faults=(), checkpoint_keep=1)
-    k = (key_cfg, laws, mesh, window_slots, check_slots)
+    k = (key_cfg, laws, mesh, window_slots, check_slots, measures)
     if k not in _JITTED:
         _JITTED[k] = jax.jit(lambda fleet, models, state: run_chunk(
             fleet, models, state, cfg=key_cfg, laws=laws, mesh=mesh, window_slots=window_slots,
-            check_slots=check_slots))
+            check_slots=check_slots, measures=measures))
     return _JITTED[k]
 
 
@@ -702,7 +710,9 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     sparse = None
     if fc is not None and (fc.window_every > 1 or fc.check_every > 1):
         sparse = (tuple(range(0, cfg.chunk, fc.window_every)), tuple(range(0, cfg.chunk, fc.check_every)))
-    fn_dense = chunk_function(cfg, laws, mesh)
+    # A fault campaign computes only the usage measures its modes' laws read (the healthy campaign: all).
+    measures = None if fc is None or laws.usage_measures is None else tuple(laws.usage_measures(fc.modes))
+    fn_dense = chunk_function(cfg, laws, mesh, measures=measures)
     out_info = jax.eval_shape(fn_dense, fleet, models, state)[1]  # traced, not compiled
     timings = dict(compile_s=0.0, simulate_s=0.0, checkpoint_s=0.0, dataset_s=0.0, write_s=0.0, chunk_wall_s=[],
                    dense_chunks=0, sparse_chunks=0)
@@ -753,7 +763,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
                disable=not progress, leave=True)
     while done < stop and not finished(state):
         is_dense = dense(state)
-        fn = fn_dense if is_dense else chunk_function(cfg, laws, mesh, *sparse)
+        fn = fn_dense if is_dense else chunk_function(cfg, laws, mesh, *sparse, measures=measures)
         t0 = time.perf_counter()
         compiled = _compiled(fn, fleet, models, state)
         timings["compile_s"] += time.perf_counter() - t0
@@ -777,7 +787,8 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     results = _concat(parts) if parts else _zeros_like_results(out_info, 0)
     complete = done >= cap or finished(state)
     t0 = time.perf_counter()
-    ds = build_dataset(cfg, results, fleet, campaign=fc, faulty=faulty, units=members + 1) if complete else None
+    ds = build_dataset(cfg, results, fleet, campaign=fc, faulty=faulty, units=members + 1,
+                       usage_measures=measures) if complete else None
     timings["dataset_s"] = time.perf_counter() - t0
     if ds is not None and out is not None and write:
         t0 = time.perf_counter()
@@ -785,6 +796,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
         io.write_dataset(out / "dataset.h5", ds)
         timings["write_s"] = time.perf_counter() - t0
     timings["aircraft_flown"] = n_a
+    timings["usage_measures"] = list(measures) if measures is not None else None
     timings["flights_flown"] = int(done)
     return CampaignResult(dataset=ds, state=state, fleet=fleet, results=results, timings=timings,
                           n_devices=1 if mesh is None else mesh.devices.size, name=name, models=models,

@@ -52,6 +52,7 @@ import numpy as np
 
 from .. import features as F
 from .. import io
+from ..faults import usage as _usage
 from .config import CampaignConfig
 
 X_S_VARS: tuple[str, ...] = F.MEASURED_FEATURES + F.CHECK_FEATURES
@@ -119,9 +120,10 @@ def _null_bias_checks(meas, m):
 
 
 def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=None, faulty=None,
-                  units=None) -> io.Dataset:
+                  units=None, usage_measures=None) -> io.Dataset:
     """Assemble the `ehsa_jax.io.Dataset` (module doc) from a campaign's host results (leaves
     ``(A, F, ...)``, `ehsa_jax.fleet.run_chunk`); ``campaign``: its `FaultCampaign` (None: healthy);
+    ``usage_measures``: the usage measure groups the campaign computed (attribute; None: all);
     ``faulty``: ``(A,)`` bool, the aircraft that carry a fault (dataset attribute); ``units``:
     ``(A,)`` the aircraft numbers (1-based) of the results' rows (default 1..A; a campaign that flies
     part of the fleet keeps the fleet's numbers)."""
@@ -232,6 +234,8 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
                      max_flights=int(campaign.max_flights), window_every=int(campaign.window_every),
                      check_every=int(campaign.check_every), dense_above_pct=float(campaign.dense_above_pct),
                      controls=bool(campaign.controls), units_flown=",".join(str(u) for u in unit))
+    # the usage accumulators of the fault laws a campaign computed (the others stay zero)
+    attrs["usage_measures"] = ",".join(_usage.MEASURES if usage_measures is None else usage_measures)
     return io.make_dataset(rows(W), rows(xs), rows(xv), rows(T), rows(Y), rows(A), test_units=cfg.test_aircraft,
                            X_s_var=X_S_VARS, X_v_var=F.VIRTUAL_FEATURES, T_var=io.T_VARS + pct_vars(), A_var=A_VARS,
                            flights=flights, attrs=attrs)

@@ -109,14 +109,16 @@ def init_state(key, n_aircraft: int, dtype, faults: FaultState | None = None) ->
     )
 
 
-def flight_usage(summary: dict, gust_exceedances, active, flight: Flight, settings: ScenarioSettings) -> dict[str, Array]:
+def flight_usage(summary: dict, gust_exceedances, active, flight: Flight, settings: ScenarioSettings,
+                 measures: tuple[str, ...] = _usage.MEASURES) -> dict[str, Array]:
     """The usage of one flight of one aircraft [units of `UsageState`]: the counts of its
     `ehsa_jax.scenario.usage_summary` and the fault-law measures of its usage track
     (`ehsa_jax.faults.usage.flight_measures`); ``active`` is the active actuator (0 or 1).
-    Also ``rainflow_overflow`` and ``magnet_temp_max_k`` ``(2,)`` [K] (per flight, not accumulated)."""
+    Also ``rainflow_overflow`` and ``magnet_temp_max_k`` ``(2,)`` [K] (per flight, not accumulated).
+    ``measures``: the fault-law measure groups computed (the others zeros, `flight_measures`)."""
     dtype = summary["air_time_h"].dtype
     hours = summary["air_time_h"]
-    m = _usage.flight_measures(flight, settings, active)
+    m = _usage.flight_measures(flight, settings, active, measures=measures)
     out = dict(
         flight_hours=hours,
         load_cycles=(summary["n_cmd_small"] + summary["n_cmd_large"]).astype(dtype),
