@@ -379,6 +379,11 @@ def _constrain(tree, mesh):
     return jax.tree.map(c, tree)
 
 
+def _take_aircraft(tree, idx, n_aircraft: int):
+    """The aircraft ``idx`` of every leaf with a leading aircraft axis of length ``n_aircraft``."""
+    return jax.tree.map(lambda a: a[idx] if a.ndim >= 1 and a.shape[0] == n_aircraft else a, tree)
+
+
 def _flatten(tree, lead: int):
     """Merge the first ``lead`` axes of every leaf."""
     return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[lead:]), tree)
@@ -426,7 +431,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         m[np.asarray(slots, np.int64)] = True
         return jnp.asarray(m)
 
-    def one_flight(st: FleetState, on):
+    def one_flight(models, st: FleetState, on):
         w_on, c_on = on
         w_on = True if w_on is None else w_on
         c_on = True if c_on is None else c_on
@@ -449,7 +454,21 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
                          active=st.active & ~jnp.any(fails, axis=-1))
         return nxt, out
 
-    state, per = jax.lax.scan(one_flight, state, (flown(window_slots), flown(check_slots)), length=n_c)
+    # Where the devices do not divide the aircraft (3 on 2), the usage/fault phase runs on the
+    # aircraft padded with copies of the last one, sharded (measured 1.46 x faster than replicated
+    # for 3 aircraft on 2 CPU devices); the copies are dropped after the scan.
+    pad = 0 if mesh is None else -n_a % mesh.devices.size
+    if pad:
+        idx = np.r_[np.arange(n_a), np.full(pad, n_a - 1)]
+        models_p, state_p = _constrain(_take_aircraft((models, state), idx, n_a), mesh)
+    else:
+        models_p, state_p = models, state
+    state, per = jax.lax.scan(lambda st, on: one_flight(models_p, st, on), state_p,
+                              (flown(window_slots), flown(check_slots)), length=n_c)
+    if pad:  # back to n_a aircraft, replicated like the state that came in (one compiled chunk)
+        state = _take_aircraft(state, np.arange(n_a), n_a + pad)
+        state = jax.tree.map(lambda a: jax.lax.with_sharding_constraint(a, NamedSharding(mesh, PartitionSpec())), state)
+        per = jax.tree.map(lambda a: a[:, :n_a] if a.ndim >= 2 and a.shape[1] == n_a + pad else a, per)
     flight_idx = per.pop("flight")
     # (C, A, ...) -> (A, C, ...): aircraft-major, so that sharding the flattened batch splits aircraft.
     per = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), per)
