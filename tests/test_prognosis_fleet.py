@@ -178,6 +178,21 @@ def test_undetected_unit_trains_but_is_not_predicted():
     assert res.aggregate["n_units"] == 2
 
 
+@pytest.mark.slow
+def test_late_detection_predicted_but_not_trained_on():
+    # a unit detected two points before its end of life cannot train (no model from 2 points): it is
+    # predicted from the others; a unit left with one trainable other is skipped with the reason
+    t3 = synth(2, n_units=3)
+    late = t3[2]
+    t3[2] = late._replace(t_detect_fh=float(late.t_fh[-2]))
+    assert not FL._can_train(t3[2]) and FL._can_train(t3[0])
+    res = FL.prognose_case(t3, jax.random.key(2), FAST)
+    assert [u.unit for u in res.units] == [12]
+    assert [u for u, _ in res.skipped] == [10, 11]
+    assert all("1 trainable other trajectories (units [12]" in why for _, why in res.skipped)
+    assert np.isfinite(res.aggregate["ra_mean"])
+
+
 def test_case_plots(case, tmp_path):
     from ehsa_jax.plots import prognosis as PLP
 

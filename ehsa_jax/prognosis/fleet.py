@@ -378,6 +378,13 @@ def _reference_time(tr: Trajectory) -> float:
     return td if math.isfinite(td) else float(tr.t_onset_fh)
 
 
+def _can_train(tr: Trajectory) -> bool:
+    """Whether a trajectory has the 3 distinct instants between its reference instant and its end of
+    life that a degradation model needs (`_sr_fronts`)."""
+    tau, _ = _aligned(tr)
+    return tau.size >= 3 and float(np.ptp(tau)) > 0
+
+
 def _aligned(tr: Trajectory):
     """(τ, y) of a training trajectory between its reference instant and its end of life."""
     t = np.asarray(tr.t_fh, float)
@@ -789,8 +796,12 @@ def prognose_case(
     r"""Leave-one-aircraft-out prognosis of one fault case (module docstring).
 
     Every trajectory with a detection is predicted by :func:`prognose_unit` from all the
-    *other* trajectories (each with its own symbolic regression and hazard zone); trajectories
-    never detected only train the others and are listed in ``skipped``. Unit i draws from
+    *other* trajectories that can train (each with its own symbolic regression and hazard zone);
+    trajectories never detected only train the others and are listed in ``skipped``. A trajectory
+    with fewer than 3 points between its reference instant (detection, else onset) and its end of
+    life cannot train (no degradation model can be fitted to it): it is still predicted when it was
+    detected, from the others, and a unit left with fewer than ``config.min_train`` (at least 2)
+    trainable others is listed in ``skipped`` with that reason. Unit i draws from
     ``fold_in(key, i)`` (its index in ``trajs``), so a result depends on the key and the data only.
 
     **Returns:** a :class:`CaseResult`; ``aggregate`` holds the mean over predicted units of
@@ -808,8 +819,9 @@ def prognose_case(
     for i, tr in enumerate(trajs):
         _check_trajectory(tr, i, as_training=True)
     k_sr, k_units = jax.random.split(key)
-    # each trajectory's own symbolic regression, shared by every fold it trains
-    fronts = _sr_fronts(trajs, k_sr, config)
+    # each trainable trajectory's own symbolic regression, shared by every fold it trains
+    trainable = [j for j, tr in enumerate(trajs) if _can_train(tr)]
+    fronts = dict(zip(trainable, _sr_fronts([trajs[j] for j in trainable], k_sr, config)))
     units, skipped = [], []
     for i, tr in enumerate(trajs):
         if not math.isfinite(float(tr.t_detect_fh)):
@@ -818,9 +830,14 @@ def prognose_case(
         if not np.any(np.asarray(tr.t_fh) >= float(tr.t_detect_fh)):
             skipped.append((int(tr.unit), "no point after detection"))
             continue
-        others = [o for j, o in enumerate(trajs) if j != i]
-        units.append(prognose_unit(tr, others, jax.random.fold_in(k_units, i), config,
-                                   fronts=[fr for j, fr in enumerate(fronts) if j != i]))
+        others = [j for j in trainable if j != i]
+        if len(others) < max(2, config.min_train):
+            untrained = sorted(int(trajs[j].unit) for j in range(len(trajs)) if j != i and j not in fronts)
+            skipped.append((int(tr.unit), f"{len(others)} trainable other trajectories (units {untrained} have "
+                                          f"fewer than 3 points between detection and end of life)"))
+            continue
+        units.append(prognose_unit(tr, [trajs[j] for j in others], jax.random.fold_in(k_units, i), config,
+                                   fronts=[fronts[j] for j in others]))
     return CaseResult(units=units, skipped=skipped, aggregate=_aggregate(units, config), variants=config.variants())
 
 
