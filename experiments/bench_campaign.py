@@ -231,14 +231,17 @@ def fault_campaigns(healthy_wall_s: float | None = None) -> list[dict]:
 def main(argv=None):
     argv = argv if argv is not None else sys.argv[1:]
     quick = "--quick" in argv
+    load_before = os.getloadavg()[0]
     recs = run(quick)
     if "--faults" in argv:
         recs += fault_campaigns(recs[0]["value"])
+    for r in recs:  # the load when the run started (its own load afterwards is ~2 on 2 cores)
+        r.setdefault("load_before", round(load_before, 2))
     for r in recs:
         print(json.dumps(r))
     print(f"\n{'metric':36} {'value':>12}  unit")
     for r in recs:
-        print(f"{r['metric']:36} {r['value']:12.4g}  {r['unit']}")
+        print(f"{r['metric']:36} {r['value']:12.4g}  {r['unit']:6} load {r['load_before']:.2f}")
 
 
 if __name__ == "__main__":

@@ -68,9 +68,12 @@ per flight, warm-ups included), N = 20, M = 1 simulates 146 s instead of 226 s p
 the flights before the onset sparse and every flight after it dense: those flights are the healthy
 campaign's flights of the same aircraft (see "Faulty aircraft alone"), and the chunk that holds
 the onset stays sparse (the decision is taken at its start). p = 100 keeps a whole life sparse.
-A sparse flight still pays the usage/fault phase in full (measured ~0.43 s per aircraft-flight of
-5 h here, 1.29 s per flight of 3 aircraft: about 40 % of a dense chunk of the paper's records), so
-the schedule bounds a campaign's cost at that phase, not at zero.
+A sparse flight still pays the usage/fault phase in full, so the schedule bounds a campaign's cost
+at that phase, not at zero. Measured (configs/paper.toml, 3 aircraft on 2 CPU devices, idle): a
+chunk of 30 flights 67 s sparse against 164 s dense for the jet pipe, 78 against 170 s for the
+demagnetization, 199 against 288 s for the crack (whose spring-moment rainflow is the costliest
+usage measure); the rod-end campaign's sparse chunk of 40 flights 69 s, about 80 % of it the
+usage/fault phase.
 The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
@@ -87,9 +90,10 @@ boundary with the same chunk shapes, so its dataset is bit-identical to an unint
 **Devices.** With several devices (GPUs, or host devices from
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``) the aircraft axis is sharded over a
 `ehsa_jax.sharding.batch_mesh` (the largest number of devices that divides the aircraft flown);
-where no device count above one divides them (3 faulty aircraft on 2 devices), the aircraft are
-replicated on every device and the flattened record batches (aircraft × flights × records) are
-sharded instead. Every computation is per aircraft or per record, so the sharded campaign equals
+where no device count above one divides them (3 faulty aircraft on 2 devices), the usage/fault
+phase runs on the aircraft padded with copies of the last one up to a multiple of the devices and
+sharded (the copies are dropped after it), the state stays replicated on every device, and the
+flattened record batches (aircraft × flights × records) are sharded. Every computation is per aircraft or per record, so the sharded campaign equals
 the unsharded one (to float32 round-off in the features, tests/test_fleet.py).
 
 **Solver.** ``campaign.solver`` and ``campaign.dt_s`` choose the integration of the windows and
