@@ -36,7 +36,6 @@ which tracks parameter changes of nonlinear models far better (and is identical 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Callable, NamedTuple, Optional, Sequence
 
 import equinox as eqx

@@ -81,7 +81,7 @@ system; per-actuator entries end in an axis of 2 (actuator 1, 2), coil channels 
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import diffrax
 import equinox as eqx

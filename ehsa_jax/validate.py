@@ -352,7 +352,6 @@ def no_load(params: PairParams, key, *, reference: PairParams | None = None, dur
     v_meas = float(np.polyfit(t[win], y[win], 1)[0])
     xv, p1, p2, s_open = mean("x_spool"), mean("p1"), mean("p2"), mean("mode_open")
     ap = _actuator(params)
-    area = float(ap.hydraulics.piston_area)
     ref = params if reference is None else reference
     ar = _actuator(ref)
     q = float(hand_metering_flow(ref, xv, p1, mode_area=s_open * float(ar.mode_valve.port_area)))

@@ -118,6 +118,7 @@ def _change(raw, role, fault, feature, actuator=0):
     return v / v[0] - 1.0, v - v[0]
 
 
+@pytest.mark.slow
 def test_crack_raises_mechanical_gain_as_the_stiffness_loss_predicts(sweep):
     raw, p, crit = sweep
     rel, _ = _change(raw, "sweep", "crack", "gain_m_a")
@@ -137,6 +138,7 @@ def test_crack_raises_mechanical_gain_as_the_stiffness_loss_predicts(sweep):
         assert abs(other[j]) < 0.05 * rel[j]  # the healthy standby valve hardly moves (≈ 2.5 %)
 
 
+@pytest.mark.slow
 def test_demagnetization_lowers_the_gain_as_kt(sweep):
     raw, p, crit = sweep
     rel, _ = _change(raw, "sweep", "demagnetization", "gain_m_a")
@@ -157,6 +159,7 @@ def test_demagnetization_lowers_the_gain_as_kt(sweep):
         assert amp[j] > 0.8 * (1 / (1 + rel[j]) - 1) > 0
 
 
+@pytest.mark.slow
 def test_null_bias_grows_with_the_jet_offset_to_the_integrator_authority(sweep):
     raw, p, crit = sweep
     _, dnb = _change(raw, "sweep", "jet_pipe", "null_bias_a")
@@ -169,6 +172,7 @@ def test_null_bias_grows_with_the_jet_offset_to_the_integrator_authority(sweep):
     assert abs(dnb[-1]) == pytest.approx(float(p.controller.integ_limit), rel=0.03)  # critical offset → 4 mA
 
 
+@pytest.mark.slow
 def test_backlash_grows_the_lvdt_difference_within_half_the_free_play(sweep):
     raw, _, crit = sweep
     _, dd = _change(raw, "sweep", "backlash", "lvdt_diff_ramp_m")

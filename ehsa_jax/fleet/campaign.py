@@ -113,7 +113,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
