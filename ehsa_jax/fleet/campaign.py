@@ -458,8 +458,9 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         return nxt, out
 
     # Where the devices do not divide the aircraft (3 on 2), the usage/fault phase runs on the
-    # aircraft padded with copies of the last one, sharded (measured 1.46 x faster than replicated
-    # for 3 aircraft on 2 CPU devices); the copies are dropped after the scan.
+    # aircraft padded with copies of the last one, sharded (1.46 x faster than replicated for 3
+    # aircraft on 2 CPU devices, measured on a loaded machine: indicative); the copies are dropped
+    # after the scan.
     pad = 0 if mesh is None else -n_a % mesh.devices.size
     if pad:
         idx = np.r_[np.arange(n_a), np.full(pad, n_a - 1)]
