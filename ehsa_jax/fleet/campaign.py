@@ -93,8 +93,9 @@ boundary with the same chunk shapes, so its dataset is bit-identical to an unint
 where no device count above one divides them (3 faulty aircraft on 2 devices), the usage/fault
 phase runs on the aircraft padded with copies of the last one up to a multiple of the devices and
 sharded (the copies are dropped after it), the state stays replicated on every device, and the
-flattened record batches (aircraft × flights × records) are sharded. Every computation is per aircraft or per record, so the sharded campaign equals
-the unsharded one (to float32 round-off in the features, tests/test_fleet.py).
+flattened record batches (aircraft × flights × records) are sharded. Every computation is per
+aircraft or per record, so the sharded campaign equals the unsharded one (to float32 round-off in
+the features, tests/test_fleet.py).
 
 **Solver.** ``campaign.solver`` and ``campaign.dt_s`` choose the integration of the windows and
 checks (`ehsa_jax.simulate.simulate_batch`; default Heun at 1e-4 s). ``"etd_heun"`` at 2e-4 s

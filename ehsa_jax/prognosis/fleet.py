@@ -379,8 +379,8 @@ def _reference_time(tr: Trajectory) -> float:
 
 
 def _can_train(tr: Trajectory) -> bool:
-    """Whether a trajectory has the 3 distinct instants between its reference instant and its end of
-    life that a degradation model needs (`_sr_fronts`)."""
+    """Whether a trajectory has what a degradation model needs (`_sr_fronts`): at least 3 points
+    between its reference instant and its end of life, not all at one instant."""
     tau, _ = _aligned(tr)
     return tau.size >= 3 and float(np.ptp(tau)) > 0
 
@@ -406,13 +406,13 @@ def _sr_fronts(train: Sequence[Trajectory], key, config: PrognosisConfig) -> lis
     """Symbolic regression of each training trajectory's y(τ) alone (key ``fold_in(key, j)``)."""
     out = []
     for j, tr in enumerate(train):
-        tau, y = _aligned(tr)
-        if tau.size > config.sr_max_points:
-            idx = np.round(np.linspace(0, tau.size - 1, config.sr_max_points)).astype(int)
-            tau, y = tau[idx], y[idx]
-        if tau.size < 3 or np.ptp(tau) == 0:
+        if not _can_train(tr):
             raise ValueError(f"train[{j}] (unit {tr.unit}): fewer than 3 points between its reference instant "
                              f"(detection, else onset) and t_eol_fh = {tr.t_eol_fh}")
+        tau, y = _aligned(tr)
+        if tau.size > config.sr_max_points:  # the subsample keeps both ends
+            idx = np.round(np.linspace(0, tau.size - 1, config.sr_max_points)).astype(int)
+            tau, y = tau[idx], y[idx]
         out.append(DG.symbolic_regression(jax.random.fold_in(key, j), tau, y, max_size=config.sr_max_size,
                                           max_core_size=config.sr_max_core_size, n_restarts=config.sr_n_restarts,
                                           n_iter=config.sr_n_iter))
@@ -834,7 +834,7 @@ def prognose_case(
         if len(others) < max(2, config.min_train):
             untrained = sorted(int(trajs[j].unit) for j in range(len(trajs)) if j != i and j not in fronts)
             skipped.append((int(tr.unit), f"{len(others)} trainable other trajectories (units {untrained} have "
-                                          f"fewer than 3 points between detection and end of life)"))
+                                          f"fewer than 3 points between detection, else onset, and end of life)"))
             continue
         units.append(prognose_unit(tr, [trajs[j] for j in others], jax.random.fold_in(k_units, i), config,
                                    fronts=[fronts[j] for j in others]))
