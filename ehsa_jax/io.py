@@ -23,6 +23,7 @@ from typing import Any, Sequence
 import h5py
 import jax
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .config import ConfigError
 
@@ -401,13 +402,26 @@ def restore_checkpoint(path: str | os.PathLike, like, step: int | None = None):
     step = latest_step(path) if step is None else step
     if step is None:
         raise FileNotFoundError(f"no checkpoint under {path}")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _unkey(like))
+    # A host (NumPy) leaf is read whole into every process, replicated over all devices: so a
+    # checkpoint written by several processes (each its own shards) reads back in one process, and
+    # the other way round; a jax.Array leaf is read into its own sharding.
+    everywhere = NamedSharding(Mesh(np.asarray(jax.devices()), ("all",)), PartitionSpec())
+
+    def abstract(x):
+        if isinstance(x, jax.Array):
+            return ocp.utils.to_shape_dtype_struct(x)
+        x = np.asarray(x)
+        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=everywhere)
+
     with _manager(path, create=False) as m:
-        restored = m.restore(int(step), args=ocp.args.StandardRestore(abstract))
-    return jax.tree.map(
-        lambda ref, x: jax.random.wrap_key_data(x, impl=jax.random.key_impl(ref)) if _is_key(ref) else x,
-        like, restored,
-    )
+        restored = m.restore(int(step), args=ocp.args.StandardRestore(jax.tree.map(abstract, _unkey(like))))
+
+    def back(ref, x):
+        if _is_key(ref):
+            return jax.random.wrap_key_data(x, impl=jax.random.key_impl(ref))
+        return x if isinstance(ref, jax.Array) else np.asarray(x)
+
+    return jax.tree.map(back, like, restored)
 
 
 def restore_latest_intact(path: str | os.PathLike, like, *, check=None):
