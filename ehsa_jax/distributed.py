@@ -65,6 +65,65 @@ def _sharding(mesh: Mesh, ndim: int) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec("batch", *([None] * (ndim - 1))))
 
 
+def is_multiprocess() -> bool:
+    """Whether this program is one of several processes of JAX's multi-process runtime."""
+    return jax.process_count() > 1
+
+
+def put(a, sharding):
+    """A global array of ``sharding`` from ``a``: a host array that every process holds whole, or a
+    jax.Array (returned as is when it has that sharding already, gathered first when it is spread
+    over processes). Each process places only the parts of its own devices; typed PRNG keys are
+    placed through their key data."""
+    if isinstance(a, jax.Array) and a.sharding == sharding:
+        return a
+    if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+        impl = jax.random.key_impl(a)
+        return jax.random.wrap_key_data(put(jax.random.key_data(a), sharding), impl=impl)
+    h = _whole(a)
+    return jax.make_array_from_callback(h.shape, sharding, lambda idx: h[idx])
+
+
+def _whole(a) -> np.ndarray:
+    """One array whole on this process (an all-gather when its shards are spread over processes)."""
+    if isinstance(a, jax.Array) and not a.is_fully_addressable:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+    return np.asarray(a)
+
+
+def host(tree):
+    """Every array of ``tree`` whole, as NumPy, on every process: an all-gather across processes for
+    the arrays spread over them (every process must call it, with the same tree), a plain copy for
+    the others. Typed PRNG keys come back as keys (on the default device)."""
+
+    def one(a):
+        if isinstance(a, jax.Array) and jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+            return jax.random.wrap_key_data(_whole(jax.random.key_data(a)), impl=jax.random.key_impl(a))
+        return _whole(a)
+
+    return jax.tree.map(one, tree)
+
+
+def process_rows(n: int, process: int | None = None, count: int | None = None) -> slice:
+    """The contiguous share of ``n`` rows that ``process`` (default this one) of ``count`` (default
+    all) writes: ``np.array_split`` order, the first ``n mod count`` processes one row more."""
+    process = jax.process_index() if process is None else process
+    count = jax.process_count() if count is None else count
+    size, extra = divmod(n, count)
+    start = process * size + min(process, extra)
+    return slice(start, start + size + (process < extra))
+
+
+def barrier(name: str) -> None:
+    """Wait until every process has reached the barrier ``name`` (nothing in a single process)."""
+    if is_multiprocess():
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
 def shard_global(tree, mesh: Mesh):
     """Global arrays from host arrays that every process holds whole, leading (batch) axis split.
 
@@ -73,16 +132,12 @@ def shard_global(tree, mesh: Mesh):
     """
     n = mesh.devices.size
 
-    def put(a):
-        if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
-            impl = jax.random.key_impl(a)
-            return jax.random.wrap_key_data(put(jax.random.key_data(a)), impl=impl)
-        a = np.asarray(a)
+    def one(a):
         if a.shape[0] % n:
             raise ValueError(f"batch of {a.shape[0]} does not split over {n} devices; use a multiple of {n}")
-        return jax.make_array_from_callback(a.shape, _sharding(mesh, a.ndim), lambda idx: a[idx])
+        return put(a, _sharding(mesh, a.ndim))
 
-    return jax.tree.map(put, tree)
+    return jax.tree.map(one, tree)
 
 
 def local_rows(tree) -> slice:

@@ -1,10 +1,13 @@
-"""A Monte Carlo sweep of `simulate_batch` under JAX's multi-process runtime (2 processes, localhost)."""
+"""JAX's multi-process runtime (2 processes on localhost): a Monte Carlo sweep of `simulate_batch`, and
+the fleet campaign from `ehsa-jax fleet` with its checkpoints, resume and dataset parts."""
 
+import dataclasses
 import os
 import socket
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,3 +97,133 @@ def test_initialize_rejects_bad_arguments(monkeypatch):
     for var in ("JAX_NUM_PROCESSES", "JAX_PROCESS_ID"):
         monkeypatch.delenv(var, raising=False)
     assert DIST.initialize() is False  # no coordinator, no process count: a single-process run
+
+
+RESUME = textwrap.dedent(
+    """
+    import sys
+    from ehsa_jax import distributed as DIST
+    DIST.initialize()
+    from ehsa_jax import fleet
+    cfg, nominal = fleet.load_campaign(sys.argv[1])
+    out = sys.argv[2]
+    # killed after the first chunk, then resumed: under several processes, or read back by one
+    if len(sys.argv) > 3 and sys.argv[3] == "kill":
+        fleet.run_campaign(cfg, nominal, out, campaign="healthy", progress=False, stop_after=cfg.chunk)
+    res = fleet.run_campaign(cfg, nominal, out, campaign="healthy", progress=False, resume=True)
+    assert res.timings.get("resumed_from") == (cfg.chunk if len(sys.argv) > 3 else cfg.flights), res.timings
+    """
+)
+
+
+def _spawn(args, env, log):
+    return subprocess.Popen([sys.executable, *args], env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
+
+
+def _run_two(tmp_path, name, args_of):
+    """Run ``args_of(i)`` as processes 0 and 1 of a 2-process runtime on localhost; assert both succeed."""
+    port = _free_port()
+    logs = [open(tmp_path / f"{name}{i}.log", "w") for i in range(2)]
+    env = [_env(JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i),
+                XLA_FLAGS="--xla_force_host_platform_device_count=1") for i in range(2)]
+    procs = [_spawn(args_of(i), env[i], logs[i]) for i in range(2)]
+    for p, log in zip(procs, logs):
+        p.wait(timeout=1500)
+        log.close()
+    for i, p in enumerate(procs):
+        assert p.returncode == 0, (tmp_path / f"{name}{i}.log").read_text()[-4000:]
+
+
+@pytest.mark.slow
+def test_fleet_campaign_on_two_processes_equals_one(tmp_path):
+    """`ehsa-jax fleet` on 2 processes (1 CPU device each): the datasets of the healthy and the fault
+    campaign equal those of one process on 2 devices bit for bit (the same partition of the
+    aircraft); its checkpoints read back in one process; killed and resumed on 2 processes, the
+    same dataset again."""
+    import shutil
+
+    from ehsa_jax import io
+
+    small = Path(__file__).parent / "data" / "small_campaign.toml"
+    cache = tmp_path / "cache"  # shared: the later runs of the same program do not recompile
+    cli = ["-m", "ehsa_jax.cli", "fleet", "--config", str(small), "--no-progress", "--cache-dir", str(cache)]
+    _run_two(tmp_path, "fleet", lambda i: cli + ["--out", str(tmp_path / "two"), "--host-devices", "1"])
+    assert (tmp_path / "two" / "dataset.part-1-of-2.h5").is_file() and (tmp_path / "two" / "dataset.part-2-of-2.h5").is_file()
+    script = tmp_path / "resume.py"
+    script.write_text(RESUME)
+    _run_two(tmp_path, "resume", lambda i: [str(script), str(small), str(tmp_path / "killed"), "kill"])
+
+    one = subprocess.run([sys.executable, *cli, "--out", str(tmp_path / "one"), "--host-devices", "2"], env=_env(),
+                         capture_output=True, text=True, timeout=1500)
+    assert one.returncode == 0, one.stdout[-2000:] + one.stderr[-3000:]
+    shutil.copytree(tmp_path / "two", tmp_path / "read")  # the 2-process checkpoints, resumed by one process
+    read = subprocess.run([sys.executable, str(script), str(small), str(tmp_path / "read")],
+                          env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+                          capture_output=True, text=True, timeout=1500)
+    assert read.returncode == 0, read.stdout[-2000:] + read.stderr[-3000:]
+
+    for sub in ("", "faults/demag/"):
+        ref = io.read_dataset(tmp_path / "one" / sub / "dataset.h5")
+        two = io.read_dataset(tmp_path / "two" / sub / "dataset.h5")
+        assert io.datasets_equal(ref, two), sub
+        assert ref.test.n_rows and ref.dev.n_rows  # both aircraft, one per process, present
+    ref = io.read_dataset(tmp_path / "one" / "dataset.h5")
+    assert io.datasets_equal(ref, io.read_dataset(tmp_path / "read" / "dataset.h5"))
+    assert io.datasets_equal(ref, io.read_dataset(tmp_path / "killed" / "dataset.h5"))
+    assert io.read_dataset(tmp_path / "two" / "faults" / "demag" / "dataset.h5").attrs["failed_aircraft"] == "1"
+
+
+def test_process_rows_partition_the_rows():
+    from ehsa_jax import distributed as DIST
+
+    for n, count in [(10, 2), (3, 2), (7, 3), (2, 4)]:
+        parts = [DIST.process_rows(n, i, count) for i in range(count)]
+        got = np.concatenate([np.arange(n)[p] for p in parts])
+        np.testing.assert_array_equal(got, np.arange(n))  # disjoint, in order, all of them
+        sizes = [p.stop - p.start for p in parts]
+        assert max(sizes) - min(sizes) <= 1, (n, count, sizes)
+
+
+def _synthetic_dataset(units, test_units=(3,), n_f=3, seed=0, **attrs):
+    """A dataset with rows for ``units`` (2 rows per aircraft-flight) and a flight table, random values."""
+    from ehsa_jax import io
+
+    rng = np.random.default_rng(seed)
+    n = 2 * n_f * len(units)
+    A = np.zeros((n, len(io.A_VARS)))
+    A[:, 0] = np.repeat(units, 2 * n_f)
+    blocks = [rng.normal(size=(n, len(io.W_VARS))), rng.normal(size=(n, 3)), rng.normal(size=(n, 2)),
+              rng.normal(size=(n, len(io.T_VARS))), rng.normal(size=(n, 1)), A]
+    flights = io.flight_table(dict(air_time_h=rng.uniform(1, 5, (len(units), n_f))), test_units=test_units,
+                              first_unit=units[0])
+    flights["unit"] = np.repeat(units, n_f)
+    attrs = dict(dict(seed=7, failed_aircraft=",".join(str(u) for u in units if u % 2)), **attrs)
+    return io.make_dataset(*blocks, test_units=test_units, X_s_var=("a", "b", "c_m"), X_v_var=("d", "e_n"),
+                           flights=flights, attrs=attrs)
+
+
+def test_join_parts_equals_the_whole_and_rejects_mismatched_parts():
+    from ehsa_jax import io
+    from ehsa_jax.fleet.dataset import join_parts
+
+    whole = _synthetic_dataset([1, 2, 3, 4, 5])
+
+    def part(units):  # the rows and flights of ``units`` taken out of the whole, as a process writes them
+        keep = {s: np.isin(getattr(whole, s).A[:, 0], units) for s in ("dev", "test")}
+        split = {s: io.Split(*(getattr(getattr(whole, s), b)[keep[s]] for b in io.BLOCKS)) for s in keep}
+        fl = np.isin(whole.flights["unit"], units)
+        return dataclasses.replace(whole, dev=split["dev"], test=split["test"],
+                                   flights={k: v[fl] for k, v in whole.flights.items()},
+                                   attrs=dict(whole.attrs, failed_aircraft=",".join(str(u) for u in units if u % 2)))
+
+    a, b = part([1, 2, 3]), part([4, 5])
+    assert a.attrs["failed_aircraft"] == "1,3" and b.attrs["failed_aircraft"] == "5"
+    joined = join_parts([a, b])
+    assert io.datasets_equal(joined, whole)
+    assert joined.attrs["failed_aircraft"] == "1,3,5"
+    with pytest.raises(ValueError, match="not disjoint and in increasing order"):
+        join_parts([b, a])
+    with pytest.raises(ValueError, match="attribute 'seed' differs"):
+        join_parts([a, dataclasses.replace(b, attrs=dict(b.attrs, seed=8))])
+    with pytest.raises(ValueError, match="other X_s_var"):
+        join_parts([a, dataclasses.replace(b, X_s_var=("a", "b", "z_m"))])

@@ -158,6 +158,16 @@ def add_jax_options(p: argparse.ArgumentParser, *, host_devices: bool = False) -
                             "sets, else every core available to the process)")
 
 
+def add_distributed_options(p: argparse.ArgumentParser) -> None:
+    """Options that join JAX's multi-process runtime (`ehsa_jax.distributed.initialize`)."""
+    g = p.add_argument_group("several processes (JAX's multi-process runtime; default: the JAX_COORDINATOR_ADDRESS, "
+                             "JAX_NUM_PROCESSES and JAX_PROCESS_ID environment variables, else one process)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of process 0, which every process connects to")
+    g.add_argument("--num-processes", type=int_at_least(1), default=None, help="number of processes")
+    g.add_argument("--process-id", type=int_at_least(0), default=None, help="this process's number, 0 .. N-1")
+
+
 _COUNT_FLAG = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
 
 # Functions compiling in less than this are not worth a cache entry; the campaign chunk and the
@@ -186,6 +196,14 @@ def start_jax(args, *, x64: bool = False):
         os.environ["XLA_FLAGS"] = _COUNT_FLAG.sub(flag, flags) if m else f"{flags} {flag}".strip()
     import jax
 
+    if hasattr(args, "coordinator"):  # before the backend starts, as the host device count
+        from .. import distributed
+
+        try:
+            distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        except ValueError as err:
+            raise CliError(f"--num-processes / --process-id: {err}") from None
+
     cache = None if getattr(args, "no_compile_cache", True) else Path(args.cache_dir).expanduser()
     if cache is not None:
         try:
@@ -204,7 +222,7 @@ def start_jax(args, *, x64: bool = False):
     if x64:
         jax.config.update("jax_enable_x64", True)
     if wants_devices:
-        got = jax.device_count()
+        got = jax.local_device_count()
         platform = jax.default_backend()
         if asked is not None and (platform != "cpu" or got != asked):
             raise CliError(

@@ -6,6 +6,19 @@ Writes ``OUT/dataset.h5`` (N-CMAPSS layout, docs/dataset.md), ``OUT/checkpoints/
 in ``OUT/faults/<name>/`` (with the aircraft and flights it flew). The aircraft are
 sharded over the CPU host devices (``--host-devices``, set before JAX starts). ``--config``
 takes a TOML file or the name of a shipped campaign (``paper``, ``quick``).
+
+**Several processes** (machines, or cores): the same command on each, joined by JAX's
+multi-process runtime (`ehsa_jax.distributed`); the aircraft are sharded over every process's
+devices, ``--out`` is a folder all of them reach (a shared file system: each process writes its
+shards of the checkpoints and its aircraft's ``dataset.part-<i>-of-<n>.h5``; process 0 the joined
+``dataset.h5``, ``campaign.json`` and the timings). On one machine with 2 cores::
+
+    ehsa-jax fleet --host-devices 1 --coordinator 127.0.0.1:12345 --num-processes 2 --process-id 0 &
+    ehsa-jax fleet --host-devices 1 --coordinator 127.0.0.1:12345 --num-processes 2 --process-id 1
+
+(or ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID``; under Slurm or Open MPI
+JAX finds all three). The dataset equals the single-process run's on the same total device count
+(the same partition of the aircraft); ``--resume`` works with any number of processes, one included.
 """
 
 from __future__ import annotations
@@ -29,6 +42,7 @@ def add_arguments(p) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     CC.add_jax_options(p, host_devices=True)
+    CC.add_distributed_options(p)
 
 
 def _campaign_path(config: str) -> Path:
@@ -57,9 +71,14 @@ def run(args) -> int:
     cfg, nominal = fleet.load_campaign(path)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    lead = jax.process_index() == 0
+    if not lead:  # process 0 reports and writes the shared files; the others compute their part
+        fleet.run_campaign(cfg, nominal, out, resume=args.resume, progress=False)
+        return CC.OK
+    procs = f", {jax.process_count()} processes" if jax.process_count() > 1 else ""
     print(f"fleet campaign {path}: {cfg.aircraft} aircraft x {cfg.flights} flights, "
           f"{cfg.scenario.windows.count} windows + 4 pre-flight checks per flight, {cfg.dtype}, "
-          f"{jax.device_count()} {jax.default_backend()} device(s)", flush=True)
+          f"{jax.device_count()} {jax.default_backend()} device(s){procs}", flush=True)
     CC.compiling("the campaign chunk function")
     res = fleet.run_campaign(cfg, nominal, out, resume=args.resume, progress=not args.no_progress)
     (out / "timings.json").write_text(json.dumps(dict(res.timings, n_devices=res.n_devices), indent=1))

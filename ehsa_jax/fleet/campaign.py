@@ -97,6 +97,17 @@ flattened record batches (aircraft × flights × records) are sharded. Every com
 aircraft or per record, so the sharded campaign equals the unsharded one (to float32 round-off in
 the features, tests/test_fleet.py).
 
+**Several processes** (JAX's multi-process runtime, `ehsa_jax.distributed`; `ehsa_jax.cli.fleet`
+says how to launch). The mesh spans every process's devices (padded as above where they do not
+divide the aircraft); each chunk's results and the fault status that decides the schedule are
+gathered to every process (`ehsa_jax.distributed.host`: the results are features, kilobytes per
+aircraft-flight), so every process takes the same decisions; a checkpoint is one orbax checkpoint
+in a folder all processes reach, each process writing the shards of its devices, and it reads back
+in any number of processes (one included); each process writes the dataset rows of its share of
+the aircraft (``dataset.part-<i>-of-<n>.h5``, `ehsa_jax.distributed.process_rows`) and process 0
+the joined ``dataset.h5`` (`ehsa_jax.fleet.dataset.join_parts`). With the same total device count
+the result is bit-identical to one process's (tests/test_distributed.py).
+
 **Solver.** ``campaign.solver`` and ``campaign.dt_s`` choose the integration of the windows and
 checks (`ehsa_jax.simulate.simulate_batch`; default Heun at 1e-4 s). ``"etd_heun"`` at 2e-4 s
 takes half the vector-field evaluations per tick; tests/test_fleet.py checks that every X_s
@@ -119,6 +130,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
+from .. import distributed as DIST
 from .. import features as F
 from .. import io
 from .. import scenario as S
@@ -560,6 +572,8 @@ def campaign_mesh(cfg: CampaignConfig, n_aircraft: int | None = None):
     aircraft replicated and the flattened record batches sharded (`_constrain`)."""
     n = jax.device_count()
     n_aircraft = cfg.aircraft if n_aircraft is None else n_aircraft
+    if DIST.is_multiprocess():  # every process's devices take part (padded where they do not divide)
+        return batch_mesh()
     if not cfg.shard or n < 2:
         return None
     d = max(k for k in range(1, n + 1) if n_aircraft % k == 0)
@@ -568,17 +582,18 @@ def campaign_mesh(cfg: CampaignConfig, n_aircraft: int | None = None):
 
 def _place(tree, n_aircraft: int, mesh):
     """Shard leaves with a leading aircraft axis over ``mesh`` (when it divides them), replicate the
-    others."""
+    others (across processes too: `ehsa_jax.distributed.put`)."""
     if mesh is None:
         dev = jax.devices()[0]
         return jax.tree.map(lambda a: jax.device_put(a, dev), tree)
+    put = DIST.put if DIST.is_multiprocess() else jax.device_put
 
-    def put(a):
+    def one(a):
         if a.ndim >= 1 and a.shape[0] == n_aircraft and n_aircraft % mesh.devices.size == 0:
-            return jax.device_put(a, NamedSharding(mesh, PartitionSpec("batch", *([None] * (a.ndim - 1)))))
-        return jax.device_put(a, NamedSharding(mesh, PartitionSpec()))
+            return put(a, NamedSharding(mesh, PartitionSpec("batch", *([None] * (a.ndim - 1)))))
+        return put(a, NamedSharding(mesh, PartitionSpec()))
 
-    return jax.tree.map(put, tree)
+    return jax.tree.map(one, tree)
 
 
 def subset_aircraft(tree, members, n_aircraft: int):
@@ -713,6 +728,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
 
     name = "healthy" if fc is None else fc.name
     cap = cfg.flights if fc is None else fc.max_flights
+    lead = jax.process_index() == 0  # the one process that writes the shared files and reports
     faulty = np.zeros((cfg.aircraft,), bool)
     if fc is not None:  # the aircraft that carry a fault: the campaign ends when all have failed
         faulty = np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
@@ -760,31 +776,34 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
 
         done, got, skipped = io.restore_latest_intact(ckpt, like_at, check=check)
         for s_bad, why in skipped:
-            print(f"warning: {ckpt}: checkpoint step {s_bad} is damaged ({why}); resuming from step {done}", flush=True)
+            if lead:
+                print(f"warning: {ckpt}: checkpoint step {s_bad} is damaged ({why}); resuming from step {done}",
+                      flush=True)
         state, fleet, models = _place((got["state"], got["fleet"], got.get("models")), n_a, mesh)
         parts = [jax.tree.map(np.asarray, got["results"])]
         timings["resumed_from"] = done
         timings["damaged_steps"] = [s_bad for s_bad, _ in skipped]
     elif ckpt is not None:
         ckpt.mkdir(parents=True, exist_ok=True)
-        meta.write_text(json.dumps(dict(config=identity, campaign=name), indent=1))
+        if lead:
+            meta.write_text(json.dumps(dict(config=identity, campaign=name), indent=1))
 
     status_fn = jax.jit(jax.vmap(laws.status))
 
     def finished(st) -> bool:
         if fc is None:
             return False
-        return not bool(np.any(np.asarray(st.active) & faulty))
+        return not bool(np.any(DIST.host(st.active) & faulty))
 
     def dense(st) -> bool:
         if sparse is None:
             return True
-        pct = np.asarray(status_fn(models, st.faults)["size_pct"])  # (A, 2, n_T)
-        hot = (np.max(pct, axis=(1, 2)) >= fc.dense_above_pct) & np.asarray(st.active) & faulty
+        pct = DIST.host(status_fn(models, st.faults)["size_pct"])  # (A, 2, n_T)
+        hot = (np.max(pct, axis=(1, 2)) >= fc.dense_above_pct) & DIST.host(st.active) & faulty
         return bool(np.any(hot))
 
     bar = tqdm(total=cap, initial=done, unit="flight", desc=f"{name}: {n_a} of {cfg.aircraft} aircraft",
-               disable=not progress, leave=True)
+               disable=not (progress and lead), leave=True)
     while done < stop and not finished(state):
         is_dense = dense(state)
         fn = fn_dense if is_dense else chunk_function(cfg, laws, mesh, *sparse, measures=measures)
@@ -793,7 +812,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
         timings["compile_s"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         state, per = compiled(fleet, models, state)
-        per = jax.tree.map(np.asarray, per)
+        per = DIST.host(per)
         timings["chunk_wall_s"].append(time.perf_counter() - t0)
         timings["simulate_s"] += timings["chunk_wall_s"][-1]
         timings["dense_chunks" if is_dense else "sparse_chunks"] += 1
@@ -805,26 +824,60 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
         if ckpt is not None and every and (done // every > (done - cfg.chunk) // every or last):
             t0 = time.perf_counter()
             parts = [_concat(parts)]
-            io.save_checkpoint(ckpt, done, _payload(state, fleet, models, parts[0]), keep=cfg.checkpoint_keep)
+            # Several processes write one checkpoint, each the shards of its own devices.
+            saved_results = _place(parts[0], n_a, mesh) if DIST.is_multiprocess() else parts[0]
+            io.save_checkpoint(ckpt, done, _payload(state, fleet, models, saved_results), keep=cfg.checkpoint_keep)
             timings["checkpoint_s"] += time.perf_counter() - t0
     bar.close()
     results = _concat(parts) if parts else _zeros_like_results(out_info, 0)
     complete = done >= cap or finished(state)
     t0 = time.perf_counter()
-    ds = build_dataset(cfg, results, fleet, campaign=fc, faulty=faulty, units=members + 1,
-                       usage_measures=measures) if complete else None
-    timings["dataset_s"] = time.perf_counter() - t0
-    if ds is not None and out is not None and write:
+    if not complete:
+        ds = None
+    elif DIST.is_multiprocess():
+        ds = _dataset_by_process(cfg, results, fc, faulty, members, measures, out if write else None, timings)
+    else:
+        ds = build_dataset(cfg, results, None, campaign=fc, faulty=faulty, units=members + 1, usage_measures=measures)
+    timings["dataset_s"] = time.perf_counter() - t0 - timings["write_s"]
+    if ds is not None and out is not None and write and lead:
         t0 = time.perf_counter()
         out.mkdir(parents=True, exist_ok=True)
         io.write_dataset(out / "dataset.h5", ds)
-        timings["write_s"] = time.perf_counter() - t0
+        timings["write_s"] += time.perf_counter() - t0
     timings["aircraft_flown"] = n_a
     timings["usage_measures"] = list(measures) if measures is not None else None
     timings["flights_flown"] = int(done)
     return CampaignResult(dataset=ds, state=state, fleet=fleet, results=results, timings=timings,
                           n_devices=1 if mesh is None else mesh.devices.size, name=name, models=models,
                           units=members + 1)
+
+
+def _dataset_by_process(cfg, results, fc, faulty, members, measures, out: Path | None, timings: dict):
+    """The dataset of a multi-process campaign: each process builds the rows of its share of the
+    aircraft (`ehsa_jax.distributed.process_rows`) and writes them to ``out/dataset.part-<i>-of-<n>.h5``;
+    after a barrier every process reads all parts (``out`` is shared, as the checkpoints are) and
+    joins them (`join_parts`): the dataset of the single-process run. Without ``out`` the parts are
+    built from the results every process holds."""
+    from .dataset import build_dataset, join_parts
+
+    n_a, count = len(members), jax.process_count()
+
+    def part(i):
+        rows = DIST.process_rows(n_a, i, count)
+        sub = {k: (v if k == "flight" else jax.tree.map(lambda a: a[rows], v)) for k, v in results.items()}
+        return build_dataset(cfg, sub, None, campaign=fc, faulty=faulty[rows], units=members[rows] + 1,
+                             usage_measures=measures)
+
+    if out is None:
+        return join_parts([part(i) for i in range(count)])
+    paths = [out / f"dataset.part-{i + 1}-of-{count}.h5" for i in range(count)]
+    mine = part(jax.process_index())
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    io.write_dataset(paths[jax.process_index()], mine)
+    timings["write_s"] += time.perf_counter() - t0
+    DIST.barrier(f"dataset {out}")
+    return join_parts([io.read_dataset(p, allow_nonfinite=True) for p in paths])
 
 
 def _payload(state, fleet, models, results) -> dict:

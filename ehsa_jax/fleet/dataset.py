@@ -48,6 +48,8 @@ simulation. Every block and flight-table column carries its units (`ehsa_jax.io.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .. import features as F
@@ -239,3 +241,47 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
     return io.make_dataset(rows(W), rows(xs), rows(xv), rows(T), rows(Y), rows(A), test_units=cfg.test_aircraft,
                            X_s_var=X_S_VARS, X_v_var=F.VIRTUAL_FEATURES, T_var=io.T_VARS + pct_vars(), A_var=A_VARS,
                            flights=flights, attrs=attrs)
+
+
+LISTED_ATTRS: tuple[str, ...] = ("failed_aircraft", "faulty_aircraft", "units_flown")
+"""Attributes that list aircraft numbers (comma-separated): a joined dataset lists those of every part."""
+
+
+def join_parts(parts) -> io.Dataset:
+    """The dataset of a campaign from the datasets of disjoint, consecutive shares of its aircraft
+    (in aircraft order, as the processes of a multi-process run write them): rows, split by split,
+    and the flight table concatenated; the aircraft lists of `LISTED_ATTRS` joined; every other
+    attribute, the column names and units the same in every part.
+
+    **Raises:** `ValueError` naming the first attribute or column list that differs between parts,
+    or aircraft that are not in increasing order across the parts.
+    """
+    parts = list(parts)
+    if not parts:
+        raise ValueError("join_parts: no parts")
+    first = parts[0]
+    names = ("W_var", "X_s_var", "X_v_var", "T_var", "Y_var", "A_var", "units")
+    for i, p in enumerate(parts[1:], 2):
+        for n in names:
+            if getattr(p, n) != getattr(first, n):
+                raise ValueError(f"join_parts: part {i} has other {n} than part 1")
+        for k in set(first.attrs) | set(p.attrs):
+            if k not in LISTED_ATTRS and first.attrs.get(k) != p.attrs.get(k):
+                raise ValueError(f"join_parts: attribute {k!r} differs between part 1 "
+                                 f"({first.attrs.get(k)!r}) and part {i} ({p.attrs.get(k)!r})")
+    units = [np.unique(p.flights["unit"]) if p.flights else np.zeros(0) for p in parts]
+    flat = np.concatenate(units)
+    if np.any(np.diff(flat) <= 0):
+        raise ValueError(f"join_parts: the parts' aircraft {[u.tolist() for u in units]} are not disjoint and "
+                         "in increasing order")
+
+    def split(name):
+        return io.Split(*(np.concatenate([getattr(getattr(p, name), b) for p in parts], axis=0) for b in io.BLOCKS))
+
+    attrs = dict(first.attrs)
+    for k in LISTED_ATTRS:
+        if any(k in p.attrs for p in parts):
+            attrs[k] = ",".join(x for p in parts for x in [p.attrs.get(k, "")] if x)
+    flights = {k: np.concatenate([p.flights[k] for p in parts], axis=0) for k in first.flights}
+    raw = {k: np.concatenate([p.raw[k] for p in parts], axis=0) for k in first.raw}
+    return dataclasses.replace(first, dev=split("dev"), test=split("test"), flights=flights, raw=raw, attrs=attrs)
