@@ -32,6 +32,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .settings import CommandSettings
+from .streams import scenario_stream
 
 TURN_HOLD_S = 60.0
 """Time between the roll-in and the roll-out command of a basic turn [s]."""
@@ -109,6 +110,7 @@ def events_from_uniforms(u: Float[Array, "*n U"], t0_s, rate_per_s, dt_s: float,
     )
 
 
+@scenario_stream
 def track_events(event_key, t0_s: Float[Array, " N"], rate_per_s: Float[Array, " N"], dt_s: float,
                  c: CommandSettings) -> CommandEvents:
     """Random command events of every usage sample of a flight, ``(N, M)`` (module doc), from the

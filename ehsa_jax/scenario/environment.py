@@ -22,8 +22,10 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from .settings import EnvironmentSettings
+from .streams import scenario_stream
 
 
+@scenario_stream
 def ou_series(key, n: int, dt_s: float, tau_s: float, std, dtype=None, x0=None) -> Float[Array, " n"]:
     """Stationary Ornstein–Uhlenbeck samples, exact update x' = e^{-dt/τ} x + std sqrt(1 - e^{-2dt/τ}) η.
 
@@ -72,6 +74,7 @@ def fluid_temperature(
     return temp
 
 
+@scenario_stream
 def slow_pressures(key, n: int, dt_s: float, supply_offset_pa, return_offset_pa, e: EnvironmentSettings, dtype=None):
     """Supply and return pressure without ripple and demand: nominal + offset + OU [Pa], each ``(n,)``."""
     ks, kr = jax.random.split(key)
@@ -82,6 +85,7 @@ def slow_pressures(key, n: int, dt_s: float, supply_offset_pa, return_offset_pa,
     return ps, jnp.maximum(pr, 0.05e6)
 
 
+@scenario_stream
 def fast_pressures(
     key, t_s: Float[Array, " T"], x_cmd_m: Float[Array, " T"], p_supply_slow, p_return_slow, dt_s: float, e: EnvironmentSettings
 ) -> tuple[Float[Array, " T"], Float[Array, " T"]]:
@@ -123,6 +127,7 @@ def phase_vibration_rms(phase: Int[Array, "*n"], e: EnvironmentSettings, dtype=N
     return r[jnp.where(phase < 0, 5, phase)]
 
 
+@scenario_stream
 def vibration(key, t_s: Float[Array, " T"], rms_m_per_s2, tone_m_per_s2, dt_s: float, e: EnvironmentSettings):
     """Airframe vibration at the actuator mounts [m/s²]: OU broadband (corner f_c) × rms + tone.
 
@@ -136,6 +141,7 @@ def vibration(key, t_s: Float[Array, " T"], rms_m_per_s2, tone_m_per_s2, dt_s: f
     return broad + tone_m_per_s2 * jnp.sin(2.0 * jnp.pi * e.vib_tone_hz * t_s + phi)
 
 
+@scenario_stream
 def add_noise(key, signals: dict[str, Array], levels: dict[str, float]) -> dict[str, Array]:
     """Add electrical noise: s + σ_s η, η ~ N(0, 1) white, independent per signal and sample.
 

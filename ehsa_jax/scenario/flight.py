@@ -35,6 +35,7 @@ from . import environment as env
 from . import loads
 from .settings import ScenarioSettings
 from .turbulence import dryden_parameters, dryden_series
+from .streams import scenario_stream
 
 G0 = 9.80665  # [m/s^2]
 R_AIR = 287.05287  # [J/(kg K)]
@@ -173,6 +174,7 @@ def _uniform(key, lo: float, hi: float, dtype):
     return lo + (hi - lo) * jax.random.uniform(key, (), dtype)
 
 
+@scenario_stream
 def sample_plan(key, settings: ScenarioSettings, dtype=None) -> FlightPlan:
     """Draw one flight plan (module doc). ``dtype`` defaults to the default float."""
     dtype = jnp.result_type(float) if dtype is None else dtype
@@ -263,6 +265,7 @@ def trajectory(t_s: Float[Array, " n"], plan: FlightPlan, settings: ScenarioSett
     }
 
 
+@scenario_stream
 def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) -> UsageTrack:
     """The usage track of a plan at ``usage_rate_hz``, ``settings.n_usage`` samples (module doc).
 
@@ -333,6 +336,7 @@ def fluid_temperature_track(tr: dict, plan: FlightPlan, dt: float, settings: Sce
     return env.fluid_temperature(amb, tr["airborne"], plan.temp_ground_k, plan.temp_fluid_eq_k, dt, settings.environment)
 
 
+@scenario_stream
 def sample_flight(key, settings: ScenarioSettings, dtype=None) -> Flight:
     """Draw one flight: plan, usage track and command-event key (jit/vmap over keys).
 

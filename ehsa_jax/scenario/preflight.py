@@ -48,6 +48,7 @@ from . import environment as env
 from .flight import reference_qbar
 from .settings import PreflightSettings, ScenarioSettings
 from .turbulence import dryden_sample, low_altitude_parameters
+from .streams import scenario_stream
 
 N_CONFIGURATIONS = 4
 RHO_GROUND = 1.225  # ISA sea-level air density [kg/m^3]
@@ -98,6 +99,7 @@ def preflight_command(ps: PreflightSettings) -> np.ndarray:
     return x
 
 
+@scenario_stream
 def preflight_inputs(key, settings: ScenarioSettings, dtype=None) -> PairInputs:
     """`PairInputs` of the pre-flight check in its 4 configurations, leading axis 4, at ``rate_hz``.
 
@@ -111,6 +113,7 @@ def preflight_inputs(key, settings: ScenarioSettings, dtype=None) -> PairInputs:
     return _preflight(key, settings, dtype)[0]
 
 
+@scenario_stream
 def preflight_conditions(key, settings: ScenarioSettings, dtype=None) -> dict[str, Array]:
     """The ground conditions `preflight_inputs` draws for ``key`` (for the dataset's W block).
 
@@ -121,6 +124,7 @@ def preflight_conditions(key, settings: ScenarioSettings, dtype=None) -> dict[st
     return _preflight(key, settings, dtype)[1]
 
 
+@scenario_stream
 def _preflight(key, settings: ScenarioSettings, dtype=None) -> tuple[PairInputs, dict[str, Array]]:
     dtype = jnp.result_type(float) if dtype is None else dtype
     ps, fl, es, ls, ts = settings.preflight, settings.flight, settings.environment, settings.loads, settings.turbulence

@@ -40,6 +40,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from .streams import scenario_stream
+
 FT = 0.3048  # [m/ft]
 KT = 0.514444  # [(m/s)/kt]
 
@@ -172,6 +174,7 @@ def second_order_transition(a: Float[Array, "*b"]) -> tuple[Float[Array, "*b 2 2
     return phi, chol
 
 
+@scenario_stream
 def dryden_init(key, dtype=None) -> Float[Array, " 5"]:
     """A draw of the normalised Dryden state from its stationary law N(0, I), ``(5,)`` [-]."""
     return jax.random.normal(key, (5,), dtype=dtype)
@@ -222,6 +225,7 @@ def dryden_update(
     return _apply_coefficients(z, dryden_coefficients(eta, length_m, airspeed_m_per_s, dt))
 
 
+@scenario_stream
 def dryden_series(
     key,
     airspeed_m_per_s: Float[Array, " n"],
@@ -246,6 +250,7 @@ def dryden_series(
     return dryden_sample(key, airspeed_m_per_s, sigma, length, dt, z0)
 
 
+@scenario_stream
 def dryden_sample(
     key,
     airspeed_m_per_s: Float[Array, " n"],

@@ -33,6 +33,7 @@ from . import loads
 from .flight import Flight, gust_across, trajectory
 from .settings import ScenarioSettings
 from .turbulence import dryden_series
+from .streams import scenario_stream
 
 
 def configuration(flight_index, n_ticks: int, dtype) -> tuple[Float[Array, "T 2"], Float[Array, "T 2"]]:
@@ -57,6 +58,7 @@ def window_start_index(flight: Flight, settings: ScenarioSettings):
     return jnp.floor(flight.plan.window_start_s * settings.usage_rate_hz).astype(jnp.int32)
 
 
+@scenario_stream
 def one_window(key, flight: Flight, i0, settings: ScenarioSettings) -> dict[str, Array]:
     """Fields of one window starting at usage sample ``i0`` (see module doc), each ``(T,)``."""
     u, plan = flight.usage, flight.plan
@@ -110,6 +112,7 @@ def one_window(key, flight: Flight, i0, settings: ScenarioSettings) -> dict[str,
     }
 
 
+@scenario_stream
 def window_inputs(key, flight: Flight, settings: ScenarioSettings, flight_index) -> PairInputs:
     """`PairInputs` of the K in-flight windows at the controller rate, leading axis K.
 
