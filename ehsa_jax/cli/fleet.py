@@ -19,6 +19,9 @@ shards of the checkpoints and its aircraft's ``dataset.part-<i>-of-<n>.h5``; pro
 (or ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID``; under Slurm or Open MPI
 JAX finds all three). The dataset equals the single-process run's on the same total device count
 (the same partition of the aircraft); ``--resume`` works with any number of processes, one included.
+Several processes are for several machines: on one machine, one process with ``--host-devices``
+is faster (tests/data/small_campaign.toml on the 2-core machine, idle: 17.6 s of simulation on 2
+processes of one device against 6.2 s on one process of 2 devices; compile 98 s against 75 s).
 """
 
 from __future__ import annotations
