@@ -23,6 +23,7 @@ in float64; in float32 the ADC quantisation can amplify them, see `ehsa_jax.flee
 
 from __future__ import annotations
 
+import itertools
 import os
 
 import jax
@@ -116,12 +117,20 @@ def process_rows(n: int, process: int | None = None, count: int | None = None) -
     return slice(start, start + size + (process < extra))
 
 
-def barrier(name: str) -> None:
-    """Wait until every process has reached the barrier ``name`` (nothing in a single process)."""
-    if is_multiprocess():
-        from jax.experimental import multihost_utils
+_BARRIERS = itertools.count()
 
-        multihost_utils.sync_global_devices(name)
+
+def barrier(name: str, timeout_s: float = 3600.0) -> None:
+    """Wait until every process has reached the barrier ``name`` (nothing in a single process).
+
+    Through the coordination service of `initialize`, not a collective: the CPU collectives give a
+    peer 30 s to join, which a process still compiling (while another found the compiled function
+    in its cache) overruns. Every process must pass the same barriers in the same order.
+    """
+    if is_multiprocess():
+        from jax._src import distributed as _state
+
+        _state.global_state.client.wait_at_barrier(f"ehsa_jax {next(_BARRIERS)}: {name}", int(timeout_s * 1000))
 
 
 def shard_global(tree, mesh: Mesh):

@@ -900,6 +900,8 @@ def _compiled(fn, fleet, models, state):
     k = (fn, sig)
     if k not in _COMPILED:
         _COMPILED[k] = fn.lower(fleet, models, state).compile()
+        # Several processes: none runs it (its collectives) before every one has compiled it.
+        DIST.barrier("chunk function compiled")
     return _COMPILED[k]
 
 
