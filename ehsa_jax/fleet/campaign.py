@@ -834,8 +834,8 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     t0 = time.perf_counter()
     if not complete:
         ds = None
-    elif DIST.is_multiprocess():
-        ds = _dataset_by_process(cfg, results, fc, faulty, members, measures, out if write else None, timings)
+    elif DIST.is_multiprocess() and out is not None and write:
+        ds = _dataset_by_process(cfg, results, fc, faulty, members, measures, out, timings)
     else:
         ds = build_dataset(cfg, results, None, campaign=fc, faulty=faulty, units=members + 1, usage_measures=measures)
     timings["dataset_s"] = time.perf_counter() - t0 - timings["write_s"]
@@ -852,12 +852,12 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
                           units=members + 1)
 
 
-def _dataset_by_process(cfg, results, fc, faulty, members, measures, out: Path | None, timings: dict):
+def _dataset_by_process(cfg, results, fc, faulty, members, measures, out: Path, timings: dict):
     """The dataset of a multi-process campaign: each process builds the rows of its share of the
     aircraft (`ehsa_jax.distributed.process_rows`) and writes them to ``out/dataset.part-<i>-of-<n>.h5``;
     after a barrier every process reads all parts (``out`` is shared, as the checkpoints are) and
-    joins them (`join_parts`): the dataset of the single-process run. Without ``out`` the parts are
-    built from the results every process holds."""
+    joins them (`join_parts`): the dataset of the single-process run. (Without a file to write, every
+    process builds the whole dataset from the results it holds, as one process does.)"""
     from .dataset import build_dataset, join_parts
 
     n_a, count = len(members), jax.process_count()
@@ -868,8 +868,6 @@ def _dataset_by_process(cfg, results, fc, faulty, members, measures, out: Path |
         return build_dataset(cfg, sub, None, campaign=fc, faulty=faulty[rows], units=members[rows] + 1,
                              usage_measures=measures)
 
-    if out is None:
-        return join_parts([part(i) for i in range(count)])
     paths = [out / f"dataset.part-{i + 1}-of-{count}.h5" for i in range(count)]
     mine = part(jax.process_index())
     t0 = time.perf_counter()
