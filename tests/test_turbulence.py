@@ -41,6 +41,58 @@ def test_parameters_continuous_through_transition():
         np.testing.assert_allclose(mid, 0.5 * (lo + hi), rtol=1e-12)
 
 
+def _parameters_reference(h_ft, sev):
+    """MIL-F-8785C σ and L of (u, v, w) at one altitude [ft], in NumPy (np.interp of the POE table)."""
+    w20 = tb.W20_KT[sev] * tb.KT
+
+    def low(h):
+        c = 0.177 + 0.000823 * h
+        return [0.1 * w20 / c**0.4] * 2 + [0.1 * w20], [h / c**1.2 * FT] * 2 + [h * FT]
+
+    def high(h):
+        s = np.interp(h, tb.POE_ALTITUDE_FT, tb.POE_SIGMA_FT_PER_S[sev]) * FT
+        return [s] * 3, [1750.0 * FT] * 3
+
+    if h_ft < 1000.0:
+        return low(h_ft)
+    if h_ft > 2000.0:
+        return high(h_ft)
+    f = (h_ft - 1000.0) / 1000.0
+    (s1, l1), (s2, l2) = low(1000.0), high(2000.0)
+    return [a + f * (b - a) for a, b in zip(s1, s2)], [a + f * (b - a) for a, b in zip(l1, l2)]
+
+
+def test_parameters_equal_a_reference_on_a_dense_grid():
+    # every branch, every table segment and beyond the table (85,000 ft), all three severities
+    h_ft = np.concatenate([np.linspace(10.0, 2500.0, 997), np.linspace(2500.0, 85000.0, 3001)])
+    for sev in range(3):
+        sigma, length = (np.asarray(a) for a in tb.dryden_parameters(jnp.asarray(h_ft * FT), sev))
+        ref = [_parameters_reference(h, sev) for h in h_ft]
+        np.testing.assert_allclose(sigma, [r[0] for r in ref], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(length, [r[1] for r in ref], rtol=1e-12)
+    # severity per sample (broadcast against the altitude)
+    sev = jnp.asarray([0, 1, 2, 1])
+    sigma, _ = tb.dryden_parameters(jnp.full((4,), 30000.0 * FT), sev)
+    np.testing.assert_allclose(sigma[:, 0], [_parameters_reference(30000.0, int(s))[0][0] for s in sev], rtol=1e-12)
+
+
+def test_sample_equals_the_step_by_step_update(getkey):
+    # the precomputed-coefficient scan is the recurrence of dryden_update, sample by sample
+    n, dt = 300, 0.1
+    v = jnp.linspace(60.0, 240.0, n)
+    h = jnp.linspace(5.0, 4000.0, n)
+    key = getkey()
+    gust, z = tb.dryden_series(key, v, h, 2, dt)
+    sigma, length = tb.dryden_parameters(h, 2)
+    with jax.threefry_partitionable(False):  # the scenario's stream layout
+        eta = jax.random.normal(jax.random.split(key)[1], (n, 5))
+    zk = z[0]
+    for k in range(n - 1):
+        zk = tb.dryden_update(zk, eta[k], length[k], v[k], dt)
+        np.testing.assert_allclose(z[k + 1], zk, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(gust, tb.dryden_output(z, sigma), rtol=1e-13, atol=1e-14)
+
+
 @pytest.mark.parametrize("a", [1e-5, 1e-3, 0.05, 0.3, 0.499, 0.501, 0.99, 3.0, 8.0])
 def test_second_order_transition_is_exact(a):
     # reference: expm of the normalised state matrix and Van Loan's integral for Q

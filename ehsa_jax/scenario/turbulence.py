@@ -38,6 +38,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .streams import scenario_stream
@@ -82,12 +83,49 @@ def low_altitude_parameters(altitude_m, w20_m_per_s) -> tuple[Float[Array, "*b 3
     return jnp.stack(s, -1), jnp.stack(ell, -1)
 
 
-def _high_altitude(h_ft, severity):
-    alt = jnp.asarray(POE_ALTITUDE_FT, dtype=h_ft.dtype)
-    rows = jnp.stack([jnp.interp(h_ft, alt, jnp.asarray(r, dtype=h_ft.dtype)) for r in POE_SIGMA_FT_PER_S], -1)
-    sigma = jnp.take_along_axis(rows, severity[..., None], axis=-1)[..., 0] * FT
-    ell = jnp.full_like(h_ft, L_HIGH_FT * FT)
-    return (sigma, sigma, sigma), (ell, ell, ell)
+def _poe_sigma(h_ft, row):
+    """σ [m/s] of the probability-of-exceedance table row ``row`` ``(..., 12)`` [m/s] at h [ft].
+
+    The linear interpolation of `jnp.interp` (constant outside the table) written as a sum of
+    hinges, f(h) = f₀ + s₀ (h_c − h₀) + Σᵢ (sᵢ − sᵢ₋₁) max(h_c − hᵢ, 0) with h_c = clip(h, h₀, h₁₁):
+    elementwise, without the search and gathers of `jnp.interp`, which cost ~6 × more per sample
+    here. Equal to it to round-off (the table is non-negative, so is the result).
+    """
+    hp = np.asarray(POE_ALTITUDE_FT)
+    hc = jnp.clip(h_ft, hp[0], hp[-1])
+    slope = [(row[..., i + 1] - row[..., i]) / float(hp[i + 1] - hp[i]) for i in range(hp.size - 1)]
+    out = row[..., 0] + slope[0] * (hc - hp[0])
+    for i in range(1, hp.size - 1):
+        out = out + (slope[i] - slope[i - 1]) * jnp.maximum(hc - hp[i], 0.0)
+    return jnp.maximum(out, 0.0)
+
+
+def _parameters(altitude_m, severity, min_altitude_m: float):
+    """σ (u, v, w) [m/s] and L (u, v, w) [m] of `dryden_parameters`, as three arrays each.
+
+    Kept component by component (no trailing axis of 3) because the whole usage track is computed
+    from them: on the CPU, arrays with a short minor axis cost several times more per sample than
+    the same arithmetic on separate arrays.
+    """
+    h_ft = jnp.maximum(jnp.asarray(altitude_m), min_altitude_m) / FT
+    dtype = h_ft.dtype
+    severity = jnp.asarray(severity, dtype=jnp.int32)
+    w20 = jnp.asarray(W20_KT, dtype=dtype)[severity] * KT
+    row = jnp.asarray(POE_SIGMA_FT_PER_S, dtype=dtype)[severity] * FT  # (*severity, 12)
+    (suv_lo, _, sw_lo), (luv_lo, _, lw_lo) = _low_altitude(jnp.minimum(h_ft, 1000.0), w20)
+    (suv_1k, _, sw_1k), (luv_1k, _, lw_1k) = _low_altitude(jnp.asarray(1000.0, dtype), w20)
+    s_hi = _poe_sigma(jnp.maximum(h_ft, 2000.0), row)
+    s_2k = _poe_sigma(jnp.asarray(2000.0, dtype), row)
+    l_hi = jnp.asarray(L_HIGH_FT * FT, dtype)
+    frac = jnp.clip((h_ft - 1000.0) / 1000.0, 0.0, 1.0)
+
+    def pick(lo, a1k, a2k, hi):
+        mid = a1k + frac * (a2k - a1k)
+        return jnp.where(h_ft < 1000.0, lo, jnp.where(h_ft > 2000.0, hi, mid))
+
+    s_uv, s_w = pick(suv_lo, suv_1k, s_2k, s_hi), pick(sw_lo, sw_1k, s_2k, s_hi)
+    l_uv, l_w = pick(luv_lo, luv_1k, l_hi, l_hi), pick(lw_lo, lw_1k, l_hi, l_hi)
+    return (s_uv, s_uv, s_w), (l_uv, l_uv, l_w)
 
 
 def dryden_parameters(
@@ -101,22 +139,9 @@ def dryden_parameters(
 
     **Returns:** ``(sigma, length)``, each ``(*b, 3)`` for (u, v, w): σ [m/s], L [m].
     """
-    h_ft = jnp.maximum(jnp.asarray(altitude_m), min_altitude_m) / FT
-    severity = jnp.broadcast_to(jnp.asarray(severity, dtype=jnp.int32), h_ft.shape)
-    w20 = jnp.asarray(W20_KT, dtype=h_ft.dtype)[severity] * KT
-    s_lo, l_lo = _low_altitude(jnp.minimum(h_ft, 1000.0), w20)
-    s_1k, l_1k = _low_altitude(jnp.full_like(h_ft, 1000.0), w20)
-    s_hi, l_hi = _high_altitude(jnp.maximum(h_ft, 2000.0), severity)
-    s_2k, l_2k = _high_altitude(jnp.full_like(h_ft, 2000.0), severity)
-    frac = jnp.clip((h_ft - 1000.0) / 1000.0, 0.0, 1.0)
-
-    def pick(lo, a1k, a2k, hi):
-        mid = a1k + frac * (a2k - a1k)
-        return jnp.where(h_ft < 1000.0, lo, jnp.where(h_ft > 2000.0, hi, mid))
-
-    sigma = jnp.stack([pick(*v) for v in zip(s_lo, s_1k, s_2k, s_hi)], axis=-1)
-    length = jnp.stack([pick(*v) for v in zip(l_lo, l_1k, l_2k, l_hi)], axis=-1)
-    return sigma, length
+    sigma, length = _parameters(altitude_m, severity, min_altitude_m)
+    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in sigma + length))
+    return tuple(jnp.stack([jnp.broadcast_to(a, shape) for a in c], -1) for c in (sigma, length))
 
 
 def dryden_psd(
@@ -153,6 +178,19 @@ def _q11(a):
     return jnp.where(x < 1.0, e2 * series, 1.0 - e2 * (1.0 + x + 0.5 * x * x))
 
 
+def _second_order_terms(a):
+    """Entries of Φ (row-major) and of chol(Q) (l₁₁, l₂₁, l₂₂) of `second_order_transition`."""
+    e = jnp.exp(-a)
+    e2 = e * e
+    q11 = _q11(a)
+    q12 = 2.0 * a * a * e2
+    q22 = -jnp.expm1(-2.0 * a) + e2 * (2.0 * a - 2.0 * a * a)
+    l11 = jnp.sqrt(q11)
+    l21 = q12 / jnp.where(l11 > 0, l11, 1.0)
+    l22 = jnp.sqrt(jnp.maximum(q22 - l21 * l21, 0.0))
+    return (e * (1 + a), e * a, -e * a, e * (1 - a)), (l11, l21, l22)
+
+
 def second_order_transition(a: Float[Array, "*b"]) -> tuple[Float[Array, "*b 2 2"], Float[Array, "*b 2 2"]]:
     """Exact transition Φ and Cholesky factor of Q = I - ΦΦᵀ of the normalised v/w Dryden state.
 
@@ -160,17 +198,9 @@ def second_order_transition(a: Float[Array, "*b"]) -> tuple[Float[Array, "*b 2 2
 
     **Returns:** ``(Phi, chol_Q)``, each ``(*b, 2, 2)``: z' = Φ z + chol_Q η, η ~ N(0, I).
     """
-    e = jnp.exp(-a)
-    e2 = e * e
-    phi = jnp.stack([jnp.stack([e * (1 + a), e * a], -1), jnp.stack([-e * a, e * (1 - a)], -1)], -2)
-    q11 = _q11(a)
-    q12 = 2.0 * a * a * e2
-    q22 = -jnp.expm1(-2.0 * a) + e2 * (2.0 * a - 2.0 * a * a)
-    l11 = jnp.sqrt(q11)
-    l21 = q12 / jnp.where(l11 > 0, l11, 1.0)
-    l22 = jnp.sqrt(jnp.maximum(q22 - l21 * l21, 0.0))
-    zero = jnp.zeros_like(a)
-    chol = jnp.stack([jnp.stack([l11, zero], -1), jnp.stack([l21, l22], -1)], -2)
+    (p11, p12, p21, p22), (l11, l21, l22) = _second_order_terms(a)
+    phi = jnp.stack([jnp.stack([p11, p12], -1), jnp.stack([p21, p22], -1)], -2)
+    chol = jnp.stack([jnp.stack([l11, jnp.zeros_like(a)], -1), jnp.stack([l21, l22], -1)], -2)
     return phi, chol
 
 
@@ -186,22 +216,28 @@ def dryden_output(z: Float[Array, "*b 5"], sigma: Float[Array, "*b 3"]) -> Float
     return sigma * unit
 
 
+def _coefficient_columns(eta, length_m, airspeed_m_per_s, dt: float) -> list:
+    """The 14 columns of `dryden_coefficients` as separate arrays, from the 5 columns of η and the
+    3 of L (sequences of arrays of one shape; see `_parameters` for why not stacked)."""
+    v = jnp.maximum(jnp.asarray(airspeed_m_per_s), 0.1)
+    au = dt * v / length_m[0]  # T/τ of u
+    cols = [jnp.exp(-au), jnp.sqrt(-jnp.expm1(-2.0 * au)) * eta[0]]
+    for ell, e1, e2 in ((length_m[1], eta[1], eta[2]), (length_m[2], eta[3], eta[4])):
+        phi, (l11, l21, l22) = _second_order_terms(dt * v / ell)
+        cols += [*phi, l11 * e1, l21 * e1 + l22 * e2]
+    return cols
+
+
 def dryden_coefficients(
     eta: Float[Array, "*b 5"], length_m: Float[Array, "*b 3"], airspeed_m_per_s, dt: float
 ) -> Float[Array, "*b 14"]:
     """The exact step of the normalised Dryden state as z' = Φ z + b, packed per step ``(*b, 14)``:
     ``[e^{-a_u}, b_u, Φ_v (4, row-major), b_v (2), Φ_w (4), b_w (2)]`` with b = chol(Q) η (module
     doc); a = dt V / L per component, V floored at 0.1 m/s [-]."""
-    v = jnp.maximum(jnp.asarray(airspeed_m_per_s), 0.1)
-    a = dt * v[..., None] / length_m  # T/τ per component
-    au = a[..., 0]
-    phi, chol = second_order_transition(a[..., 1:])  # (*b, 2, 2, 2)
-    b = jnp.einsum("...kij,...kj->...ki", chol, eta[..., 1:].reshape(eta.shape[:-1] + (2, 2)))
-    lead = eta.shape[:-1]
-    return jnp.concatenate([
-        jnp.exp(-au)[..., None], (jnp.sqrt(-jnp.expm1(-2.0 * au)) * eta[..., 0])[..., None],
-        phi[..., 0, :, :].reshape(lead + (4,)), b[..., 0, :], phi[..., 1, :, :].reshape(lead + (4,)), b[..., 1, :],
-    ], axis=-1)
+    cols = _coefficient_columns([eta[..., i] for i in range(5)], [length_m[..., i] for i in range(3)],
+                                airspeed_m_per_s, dt)
+    shape = jnp.broadcast_shapes(*(jnp.shape(c) for c in cols))
+    return jnp.stack([jnp.broadcast_to(c, shape) for c in cols], -1)
 
 
 def _apply_coefficients(z: Float[Array, " 5"], c: Float[Array, " 14"]) -> Float[Array, " 5"]:
@@ -246,8 +282,8 @@ def dryden_series(
     **Returns:** ``(gust, z)``: gust velocities (u_g, v_g, w_g) ``(n, 3)`` [m/s] and the
     normalised states ``(n, 5)``, with ``gust[k]`` the output of ``z[k]``.
     """
-    sigma, length = dryden_parameters(altitude_m, severity, min_altitude_m=min_altitude_m)
-    return dryden_sample(key, airspeed_m_per_s, sigma, length, dt, z0)
+    sigma, length = _parameters(altitude_m, severity, min_altitude_m)
+    return _sample(key, airspeed_m_per_s, sigma, length, dt, z0)
 
 
 @scenario_stream
@@ -266,17 +302,34 @@ def dryden_sample(
     z' = Φ z + b (3.7 × faster than evaluating the transition inside the scan, measured on a 5-h
     usage track at 10 Hz; the states agree to float round-off).
     """
+    return _sample(key, airspeed_m_per_s, [sigma[..., i] for i in range(3)], [length_m[..., i] for i in range(3)],
+                   dt, z0)
+
+
+def _sample(key, airspeed_m_per_s, sigma, length_m, dt: float, z0):
+    """`dryden_sample` from the columns of σ and L (sequences of three ``(n,)`` arrays).
+
+    The coefficients are computed column by column and stacked once for the scan, whose step
+    reads one row of 14: 1.6 × faster for a 5-h track at 10 Hz, 4 aircraft vmapped, than stacked
+    throughout (measured on the 2-core CPU; equal to round-off). A scan over 14 separate columns is
+    4 × slower again under `vmap` (one slice per column and step), and an associative scan of the
+    affine maps slower than the sequential one.
+    """
+    n = airspeed_m_per_s.shape[0]
     k0, kw = jax.random.split(key)
     dtype = jnp.result_type(airspeed_m_per_s)
     z0 = dryden_init(k0, dtype) if z0 is None else z0
-    eta = jax.random.normal(kw, (airspeed_m_per_s.shape[0], 5), dtype=dtype)
-    coef = dryden_coefficients(eta, length_m, airspeed_m_per_s, dt)
+    eta = jax.random.normal(kw, (n, 5), dtype=dtype)
+    cols = _coefficient_columns([eta[:, i] for i in range(5)], [jnp.broadcast_to(a, (n,)) for a in length_m],
+                                airspeed_m_per_s, dt)
+    coef = jnp.stack([jnp.broadcast_to(c, (n,)) for c in cols], -1)
 
     def body(z, c):
         return _apply_coefficients(z, c), z
 
     _, zs = jax.lax.scan(body, z0, coef)
-    return dryden_output(zs, sigma), zs
+    unit = (zs[:, 0], 0.5 * (zs[:, 1] + _SQRT3 * zs[:, 2]), 0.5 * (zs[:, 3] + _SQRT3 * zs[:, 4]))
+    return jnp.stack([s * u for s, u in zip(sigma, unit)], -1), zs
 
 
 def gust_force(
