@@ -188,6 +188,34 @@ def test_command_event_statistics_match_settings():
     assert abs(sign.mean()) < 0.02
 
 
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_pulses_on_grid_equal_the_full_sum(dtype):
+    # the basic sequence of a usage track, plus pulses cut by the start and the end of the grid and
+    # two overlapping ones: every sample equal to the full evaluation, to round-off (a sample the
+    # window missed would differ by up to the amplitude, 1e-3)
+    c = ScenarioSettings().commands
+    dt, n = 0.1, 3001
+    t = dt * jnp.arange(n, dtype=dtype)
+    basic = cm.basic_events(jnp.asarray(40.0, dtype), jnp.asarray(120.0, dtype), jnp.asarray(200.0, dtype),
+                            jnp.asarray(280.0, dtype), c)
+    extra = cm.CommandEvents(
+        onset_s=jnp.asarray([-2.0, 298.5, 150.03, 151.0, 12.34], dtype),
+        amplitude_m=jnp.asarray([1e-3, -2e-3, 3e-3, 1e-3, 5e-4], dtype),
+        duration_s=jnp.asarray([c.rotation_duration_s, c.rotation_duration_s, c.turn_duration_s,
+                                c.rotation_duration_s, c.turn_duration_s], dtype),
+        large=jnp.ones((5,), bool), active=jnp.asarray([True, True, True, True, False]))
+    events = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), basic, extra)
+    d_max = max(c.rotation_duration_s, c.turn_duration_s)
+    full = cm.sum_pulses(t, events, c.edge_fraction)
+    grid = jax.jit(cm.sum_pulses_on_grid, static_argnums=(2, 3, 4))(t, events, c.edge_fraction, dt, d_max)
+    tol = 16 * float(jnp.finfo(dtype).eps) * 6e-3
+    np.testing.assert_allclose(np.asarray(grid), np.asarray(full), rtol=0, atol=tol)
+    assert np.count_nonzero(np.asarray(full)) > 300  # the pulses are there
+    phase = jnp.zeros((n,), jnp.int32)
+    np.testing.assert_allclose(np.asarray(cm.basic_command(t, phase, basic, c, dt)),
+                               np.asarray(cm.basic_command(t, phase, basic, c)), rtol=0, atol=tol)
+
+
 def test_usage_counts_match_phase_rates_and_regenerated_events(flight, settings):
     u, c = flight.usage, settings.commands
     ph = np.asarray(u.phase)

@@ -144,6 +144,32 @@ def sum_pulses(t_s: Float[Array, " T"], events: CommandEvents, edge_fraction: fl
     return out
 
 
+def sum_pulses_on_grid(t_s: Float[Array, " T"], events: CommandEvents, edge_fraction: float, dt_s: float,
+                       max_duration_s: float) -> Float[Array, " T"]:
+    """`sum_pulses` on a uniform grid t_k = t_0 + k dt for a few events no longer than ``max_duration_s``.
+
+    Each pulse is zero outside [t_e, t_e + d_e], so it is evaluated only on the ⌈d_max/dt⌉ + 3
+    samples from the one before its onset and added there; the events are added in slot order,
+    as in `sum_pulses`, and the result is the same to round-off. For the basic sequence of a
+    5-h usage track at 10 Hz (10 pulses) this evaluates ~700 samples instead of 2 million. One
+    Python-level slice per event: meant for the few events of the basic sequence, not for the
+    usage track's random ones.
+    """
+    n = t_s.shape[0]
+    width = min(n, int(math.ceil(max_duration_s / dt_s)) + 3)
+    flat = jax.tree.map(lambda a: a.reshape(-1), events)
+    out = jnp.zeros_like(t_s)
+    for j in range(flat.onset_s.shape[0]):
+        onset, dur = flat.onset_s[j], flat.duration_s[j]
+        amp = jnp.where(flat.active[j], flat.amplitude_m[j], 0.0)
+        first = jnp.floor((onset - t_s[0]) / dt_s).astype(jnp.int32) - 1
+        first = jnp.clip(first, 0, n - width)
+        tw = jax.lax.dynamic_slice(t_s, (first,), (width,))
+        acc = jax.lax.dynamic_slice(out, (first,), (width,)) + amp * pulse(tw - onset, dur, edge_fraction)
+        out = jax.lax.dynamic_update_slice(out, acc, (first,))
+    return out
+
+
 def basic_events(
     t_takeoff_s, t_toc_s, t_tod_s, t_landing_s, c: CommandSettings
 ) -> CommandEvents:
@@ -180,9 +206,18 @@ def trim_command(phase: Int[Array, "*n"], c: CommandSettings, dtype=None) -> Flo
     return levels[jnp.where(phase < 0, 5, phase)]
 
 
-def basic_command(t_s: Float[Array, " T"], phase: Int[Array, " T"], basic: CommandEvents, c: CommandSettings):
-    """Basic sequence x_b(t) = trim(phase) + Σ rotation/flare/turn pulses [m]."""
-    return trim_command(phase, c, t_s.dtype) + sum_pulses(t_s, basic, c.edge_fraction)
+def basic_command(t_s: Float[Array, " T"], phase: Int[Array, " T"], basic: CommandEvents, c: CommandSettings,
+                  dt_s: float | None = None):
+    """Basic sequence x_b(t) = trim(phase) + Σ rotation/flare/turn pulses [m].
+
+    With ``dt_s``, ``t_s`` is a uniform grid of that step [s] and each pulse is evaluated only
+    where it is non-zero (`sum_pulses_on_grid`, the same values).
+    """
+    if dt_s is None:
+        pulses = sum_pulses(t_s, basic, c.edge_fraction)
+    else:
+        pulses = sum_pulses_on_grid(t_s, basic, c.edge_fraction, dt_s, max(c.rotation_duration_s, c.turn_duration_s))
+    return trim_command(phase, c, t_s.dtype) + pulses
 
 
 def gust_command(

@@ -289,7 +289,7 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
     ps, pr = env.slow_pressures(k_press, n, dt, plan.p_supply_offset_pa, plan.p_return_offset_pa, es, dtype)
     events = cmd.track_events(event_key, t, cmd.phase_event_rate(tr["phase"], c, dtype), dt, c)
     basic = cmd.basic_events(plan.t_takeoff_s, plan.t_top_of_climb_s, plan.t_top_of_descent_s, plan.t_landing_s, c)
-    x_b = cmd.basic_command(t, tr["phase"], basic, c)
+    x_b = cmd.basic_command(t, tr["phase"], basic, c, dt)
     incidence = jnp.where(air > 0, gust_across(gust, ts) / jnp.maximum(tr["tas_m_per_s"], 1.0), 0.0)
     x_l = cmd.gust_command(incidence, dt, c, ls.lever_arm_m)
     v = tr["valid"]
