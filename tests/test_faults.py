@@ -346,7 +346,7 @@ def test_archard_wear_linear_in_load_times_sliding(flight):
     assert float(U.bearing_work(cur3, s, 0)[0]) == pytest.approx(3 * float(w[0]), rel=1e-12)
     # Σ |F| R_b |Δψ| by hand
     slow = np.abs(np.diff(np.asarray(cur["x_slow"]), append=float(cur["x_slow"][-1])))
-    ev = 2 * np.abs(np.asarray(cur["amp_event"])).sum(axis=1)
+    ev = 2 * np.abs(np.asarray(cur["amp_event"])).sum(axis=0)  # slots (M, N)
     ref = np.sum(np.abs(np.asarray(cur["f_load"])) * U.CONSTANTS.bearing_radius_m * (slow + ev) / s.loads.lever_arm_m)
     assert float(w[0]) == pytest.approx(ref, rel=1e-10)
     inc = BL.wear_increment(jnp.asarray([1.0, 2.0, 4.0]), 1e-14, 6.4e-4)

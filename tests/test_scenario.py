@@ -229,11 +229,11 @@ def test_usage_counts_match_phase_rates_and_regenerated_events(flight, settings)
     # the track's events are those of the flight's event key; each starts inside its sample
     dt = 1.0 / settings.usage_rate_hz
     e = cm.track_events(flight.event_key, u.time_s, cm.phase_event_rate(u.phase, c, jnp.float64), dt, c)
-    np.testing.assert_array_equal(np.asarray(e.active).sum(axis=1), counts)
-    np.testing.assert_array_equal(np.asarray(e.large).sum(axis=1), np.asarray(u.n_cmd_large))
+    np.testing.assert_array_equal(np.asarray(e.active).sum(axis=0), counts)  # slots (M, N)
+    np.testing.assert_array_equal(np.asarray(e.large).sum(axis=0), np.asarray(u.n_cmd_large))
     np.testing.assert_allclose(np.where(e.active, e.amplitude_m, 0.0), u.event_amplitude_m, rtol=1e-12, atol=0)
     on = np.asarray(e.active)
-    rel = (np.asarray(u.event_onset_s) - np.asarray(u.time_s)[:, None])[on]
+    rel = (np.asarray(u.event_onset_s) - np.asarray(u.time_s)[None, :])[on]
     assert rel.min() >= 0.0 and rel.max() < dt
 
 

@@ -216,10 +216,10 @@ def block_extrema(x: Float[Array, " L"], block: int) -> Float[Array, " L2"]:
 def valve_current(flight: Flight, settings: ScenarioSettings, k: UsageConstants = CONSTANTS):
     """Servo-current estimate of the active valve along the flight (module doc) [A].
 
-    **Returns:** dict with ``i_slow`` ``(N,)`` (slow commands), ``i_event`` ``(N, M)`` the signed
+    **Returns:** dict with ``i_slow`` ``(N,)`` (slow commands), ``i_event`` ``(M, N)`` the signed
     peak current of each random command's rise (its fall has the opposite sign), ``v_event``
-    ``(N, M)`` its peak rod speed [m/s], ``edge_s`` ``(N, M)`` its rise time [s], ``amp_event``
-    ``(N, M)`` its signed amplitude [m], ``x_slow`` the slow command [m], ``v_slow`` its speed
+    ``(M, N)`` its peak rod speed [m/s], ``edge_s`` ``(M, N)`` its rise time [s], ``amp_event``
+    ``(M, N)`` its signed amplitude [m] (slot-major, as the usage track's events), ``x_slow`` the slow command [m], ``v_slow`` its speed
     [m/s], ``f_load`` F_A [N].
     """
     u, c = flight.usage, settings.commands
@@ -239,19 +239,19 @@ def valve_current(flight: Flight, settings: ScenarioSettings, k: UsageConstants 
     v_peak = jnp.minimum(jnp.pi * jnp.abs(amp) / (2.0 * r), c.rate_limit_m_per_s)
     v_peak = v_peak / jnp.sqrt(1.0 + (jnp.pi / (r * k.loop_bandwidth_rad_s)) ** 2)
     s = jnp.sign(amp)
-    i_event = s * jnp.minimum(v_peak / (k.rod_speed_per_amp * flow_factor(s, f_load[:, None])), lim)
-    return dict(i_slow=i_slow, i_event=i_event * vf[:, None], v_event=v_peak * vf[:, None], edge_s=r,
-                amp_event=amp * vf[:, None], x_slow=x * vf, v_slow=v, f_load=f_load)
+    i_event = s * jnp.minimum(v_peak / (k.rod_speed_per_amp * flow_factor(s, f_load[None, :])), lim)
+    return dict(i_slow=i_slow, i_event=i_event * vf[None, :], v_event=v_peak * vf[None, :], edge_s=r,
+                amp_event=amp * vf[None, :], x_slow=x * vf, v_slow=v, f_load=f_load)
 
 
 def current_sequence(cur: dict) -> Float[Array, " L"]:
     """The current as a sequence of 1 + 2M points per usage sample: the slow current, then the
     rise and the fall peak of each random command riding on it [A]."""
     i_s, i_e = cur["i_slow"], cur["i_event"]
-    pts = [i_s[:, None]]
-    for j in range(i_e.shape[1]):
-        pts += [(i_s + i_e[:, j])[:, None], (i_s - i_e[:, j])[:, None]]
-    return jnp.concatenate(pts, axis=1).reshape(-1)
+    pts = [i_s]
+    for j in range(i_e.shape[0]):
+        pts += [i_s + i_e[j], i_s - i_e[j]]
+    return jnp.stack(pts, axis=1).reshape(-1)
 
 
 def spring_cycles(cur: dict, valid: Bool[Array, " N"], block: int = BLOCK_SAMPLES):
@@ -363,10 +363,10 @@ def bearing_work(cur: dict, settings: ScenarioSettings, active, k: UsageConstant
     scale = k.bearing_radius_m / settings.loads.lever_arm_m
     slow = jnp.abs(jnp.diff(cur["x_slow"], append=cur["x_slow"][-1:]))
     ev = 2.0 * jnp.abs(cur["amp_event"])
-    w_active = scale * jnp.sum(jnp.abs(cur["f_load"]) * (slow + jnp.sum(ev, axis=-1)))
+    w_active = scale * jnp.sum(jnp.abs(cur["f_load"]) * (slow + jnp.sum(ev, axis=0)))
     c_d = k.standby_damping_n_s_per_m
     w_standby = scale * c_d * jnp.sum(jnp.abs(cur["v_slow"]) * slow
-                                      + jnp.sum((2.0 / jnp.pi) * cur["v_event"] * ev, axis=-1))
+                                      + jnp.sum((2.0 / jnp.pi) * cur["v_event"] * ev, axis=0))
     return jnp.where(jnp.arange(2, dtype=jnp.asarray(active).dtype) == active, w_active, w_standby)
 
 
@@ -408,7 +408,7 @@ def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: Usage
                    spring_range_sum_a=jnp.where(is_active[:, None], sums, 0.0), rainflow_overflow=over)
     if "magnet" in measures:
         r_coil = k.coil_r20_ohm * (1.0 + 0.00393 * (u.temp_fluid_k - 293.15))
-        ms = cur["i_slow"] ** 2 + jnp.sum(cur["i_event"] ** 2 * jnp.minimum(cur["edge_s"] / dt, 1.0), axis=-1)
+        ms = cur["i_slow"] ** 2 + jnp.sum(cur["i_event"] ** 2 * jnp.minimum(cur["edge_s"] / dt, 1.0), axis=0)
         power = jnp.where(is_active[:, None], (r_coil * ms)[None, :], 0.0)
         t_fluid = jnp.where(u.valid, u.temp_fluid_k, u.temp_fluid_k[0])
         t_amb = jnp.where(u.valid, u.temp_ambient_k, u.temp_ambient_k[0])

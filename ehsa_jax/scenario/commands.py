@@ -86,14 +86,18 @@ def events_from_uniforms(u: Float[Array, "*n U"], t0_s, rate_per_s, dt_s: float,
     **Arguments:** ``u`` ``(*n, uniforms_per_sample(c))`` in [0, 1); ``t0_s`` sample starts ``(*n,)``
     [s]; ``rate_per_s`` Poisson rate λ ``(*n,)`` [1/s]; ``dt_s`` usage sample interval [s].
 
-    **Returns:** `CommandEvents` with ``max_events_per_sample`` slots ``(*n, M)``.
+    **Returns:** `CommandEvents` with ``max_events_per_sample`` slots first, ``(M, *n)``: slot-major,
+    because on the CPU arithmetic on an array whose minor axis is the M = 2 slots costs ~10 × more
+    per element than on rows of samples (measured: 51 against 5.7 ns per element for the usage
+    measures' peak-speed terms, 4 aircraft vmapped).
     """
     m = c.max_events_per_sample
     dtype = u.dtype
-    t0_s = jnp.asarray(t0_s, dtype)[..., None]
-    n = _poisson_truncated(u[..., 0], jnp.asarray(rate_per_s, dtype) * dt_s, m)
-    u_t, u_l, u_s, ua, ud = (u[..., 1 + j * m:1 + (j + 1) * m] for j in range(5))
-    active = jnp.arange(m, dtype=jnp.int32)[(None,) * n.ndim] < n[..., None]
+    u = jnp.moveaxis(u, -1, 0)  # one transpose, then every column is a contiguous row
+    t0_s = jnp.asarray(t0_s, dtype)[None]
+    n = _poisson_truncated(u[0], jnp.asarray(rate_per_s, dtype) * dt_s, m)
+    u_t, u_l, u_s, ua, ud = (u[1 + j * m:1 + (j + 1) * m] for j in range(5))
+    active = jnp.arange(m, dtype=jnp.int32).reshape((m,) + (1,) * n.ndim) < n[None]
     onset = t0_s + dt_s * u_t
     large = u_l < c.large_fraction
     sign = jnp.where(u_s < 0.5, 1.0, -1.0).astype(dtype)
@@ -113,7 +117,7 @@ def events_from_uniforms(u: Float[Array, "*n U"], t0_s, rate_per_s, dt_s: float,
 @scenario_stream
 def track_events(event_key, t0_s: Float[Array, " N"], rate_per_s: Float[Array, " N"], dt_s: float,
                  c: CommandSettings) -> CommandEvents:
-    """Random command events of every usage sample of a flight, ``(N, M)`` (module doc), from the
+    """Random command events of every usage sample of a flight, ``(M, N)`` (module doc), from the
     flight's ``event_key``: one bulk draw of ``(N, uniforms_per_sample(c))`` uniforms."""
     dtype = jnp.result_type(t0_s)
     u = jax.random.uniform(event_key, (t0_s.shape[0], uniforms_per_sample(c)), dtype)

@@ -138,9 +138,9 @@ class UsageTrack(eqx.Module):
     n_cmd_small: Int[Array, " N"]  # small random commands starting in the sample
     n_cmd_large: Int[Array, " N"]  # large random commands starting in the sample
     cmd_travel_m: Float[Array, " N"]  # Σ 2|A| of random commands starting in the sample [m]
-    event_onset_s: Float[Array, "N M"]  # onset of each random command slot (M per sample) [s]
-    event_amplitude_m: Float[Array, "N M"]  # signed amplitude of each slot, 0 where no command [m]
-    event_duration_s: Float[Array, "N M"]  # duration of each slot [s]
+    event_onset_s: Float[Array, "M N"]  # onset of each random command slot (M per sample, slot-major) [s]
+    event_amplitude_m: Float[Array, "M N"]  # signed amplitude of each slot, 0 where no command [m]
+    event_duration_s: Float[Array, "M N"]  # duration of each slot [s]
 
 
 class Flight(eqx.Module):
@@ -294,7 +294,7 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
     x_l = cmd.gust_command(incidence, dt, c, ls.lever_arm_m)
     v = tr["valid"]
     vf = v.astype(dtype)
-    travel = jnp.sum(jnp.where(events.active, 2.0 * jnp.abs(events.amplitude_m), 0.0), axis=-1)
+    travel = jnp.sum(jnp.where(events.active, 2.0 * jnp.abs(events.amplitude_m), 0.0), axis=0)
     return UsageTrack(
         time_s=t,
         valid=v,
@@ -316,8 +316,8 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
         p_return_pa=pr * vf,
         cmd_basic_m=x_b * vf,
         cmd_gust_m=x_l * vf,
-        n_cmd_small=jnp.sum(events.active & ~events.large, axis=-1).astype(jnp.int32) * v.astype(jnp.int32),
-        n_cmd_large=jnp.sum(events.large, axis=-1).astype(jnp.int32) * v.astype(jnp.int32),
+        n_cmd_small=jnp.sum(events.active & ~events.large, axis=0).astype(jnp.int32) * v.astype(jnp.int32),
+        n_cmd_large=jnp.sum(events.large, axis=0).astype(jnp.int32) * v.astype(jnp.int32),
         cmd_travel_m=travel * vf,
         event_onset_s=events.onset_s,
         event_amplitude_m=jnp.where(events.active, events.amplitude_m, 0.0),

@@ -82,8 +82,10 @@ def one_window(key, flight: Flight, i0, settings: ScenarioSettings) -> dict[str,
     idx = i0 - lookback + jnp.arange(lookback + n_samp, dtype=jnp.int32)
     ok = (idx >= 0) & (idx < u.time_s.shape[0])
     idx_c = jnp.clip(idx, 0, u.time_s.shape[0] - 1)
-    amp = jnp.where(ok[:, None], u.event_amplitude_m[idx_c], 0.0)
-    events = cmd.CommandEvents(onset_s=u.event_onset_s[idx_c], amplitude_m=amp, duration_s=u.event_duration_s[idx_c],
+    # (samples, slots), the order in which the pulses are summed
+    amp = jnp.where(ok[:, None], u.event_amplitude_m[:, idx_c].T, 0.0)
+    events = cmd.CommandEvents(onset_s=u.event_onset_s[:, idx_c].T, amplitude_m=amp,
+                               duration_s=u.event_duration_s[:, idx_c].T,
                                large=jnp.zeros(amp.shape, bool), active=amp != 0.0)
     x_v = cmd.sum_pulses(t, events, c.edge_fraction)
     basic = cmd.basic_events(plan.t_takeoff_s, plan.t_top_of_climb_s, plan.t_top_of_descent_s, plan.t_landing_s, c)
