@@ -205,3 +205,14 @@ def test_jit_matches_eager_and_state_continues(getkey):
 def test_gust_force_formula():
     f = tb.gust_force(jnp.asarray([2.0, 2.0]), jnp.asarray([200.0, 0.0]), jnp.asarray([1.3e6, 1.3e6]), 0.155, 0.4)
     np.testing.assert_allclose(f, [1.3e6 * 0.155 * 0.4 * 2.0 / 200.0, 0.0])
+
+
+def test_float32_track_stays_float32(getkey):
+    # the campaign's sweeps run in float32 under strict dtype promotion
+    h = jnp.linspace(0.0, 12000.0, 64, dtype=jnp.float32)
+    v = jnp.full((64,), 200.0, jnp.float32)
+    sigma, length = tb.dryden_parameters(h, 1)
+    gust, z = tb.dryden_series(getkey(), v, h, 1, 0.1)
+    assert {a.dtype for a in (sigma, length, gust, z)} == {jnp.dtype(jnp.float32)}
+    ref, _ = tb.dryden_parameters(h.astype(jnp.float64), 1)
+    np.testing.assert_allclose(sigma, ref, rtol=1e-5, atol=1e-6)

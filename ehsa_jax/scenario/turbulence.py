@@ -38,7 +38,6 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .streams import scenario_stream
@@ -91,11 +90,11 @@ def _poe_sigma(h_ft, row):
     elementwise, without the search and gathers of `jnp.interp`, which cost ~6 × more per sample
     here. Equal to it to round-off (the table is non-negative, so is the result).
     """
-    hp = np.asarray(POE_ALTITUDE_FT)
+    hp = POE_ALTITUDE_FT  # Python floats: weakly typed, so a float32 track stays float32
     hc = jnp.clip(h_ft, hp[0], hp[-1])
-    slope = [(row[..., i + 1] - row[..., i]) / float(hp[i + 1] - hp[i]) for i in range(hp.size - 1)]
+    slope = [(row[..., i + 1] - row[..., i]) / (hp[i + 1] - hp[i]) for i in range(len(hp) - 1)]
     out = row[..., 0] + slope[0] * (hc - hp[0])
-    for i in range(1, hp.size - 1):
+    for i in range(1, len(hp) - 1):
         out = out + (slope[i] - slope[i - 1]) * jnp.maximum(hc - hp[i], 0.0)
     return jnp.maximum(out, 0.0)
 
