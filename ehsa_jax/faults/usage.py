@@ -219,8 +219,8 @@ def valve_current(flight: Flight, settings: ScenarioSettings, k: UsageConstants 
     **Returns:** dict with ``i_slow`` ``(N,)`` (slow commands), ``i_event`` ``(M, N)`` the signed
     peak current of each random command's rise (its fall has the opposite sign), ``v_event``
     ``(M, N)`` its peak rod speed [m/s], ``edge_s`` ``(M, N)`` its rise time [s], ``amp_event``
-    ``(M, N)`` its signed amplitude [m] (slot-major, as the usage track's events), ``x_slow`` the slow command [m], ``v_slow`` its speed
-    [m/s], ``f_load`` F_A [N].
+    ``(M, N)`` its signed amplitude [m] (slot-major, as the usage track's events), ``x_slow`` the
+    slow command [m], ``v_slow`` its speed [m/s], ``f_load`` F_A [N].
     """
     u, c = flight.usage, settings.commands
     dt = 1.0 / settings.usage_rate_hz

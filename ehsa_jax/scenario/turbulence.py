@@ -311,8 +311,8 @@ def _sample(key, airspeed_m_per_s, sigma, length_m, dt: float, z0):
     The coefficients are computed column by column and stacked once for the scan, whose step
     reads one row of 14: 1.6 × faster for a 5-h track at 10 Hz, 4 aircraft vmapped, than stacked
     throughout (measured on the 2-core CPU; equal to round-off). A scan over 14 separate columns is
-    4 × slower again under `vmap` (one slice per column and step), and an associative scan of the
-    affine maps slower than the sequential one.
+    6 × slower under `vmap` (one slice per column and step), and an associative scan of the affine
+    maps 1.8 × slower than the sequential one.
     """
     n = airspeed_m_per_s.shape[0]
     k0, kw = jax.random.split(key)
