@@ -34,7 +34,7 @@ from . import commands as cmd
 from . import environment as env
 from . import loads
 from .settings import ScenarioSettings
-from .turbulence import dryden_parameters, dryden_series
+from .turbulence import dryden_parameter_columns, dryden_series
 from .streams import scenario_stream
 
 G0 = 9.80665  # [m/s^2]
@@ -281,7 +281,8 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
     air = tr["airborne"]
     gust, z = dryden_series(k_turb, tr["tas_m_per_s"], tr["altitude_m"], plan.severity, dt, min_altitude_m=ts.min_altitude_m)
     gust = gust * air[:, None]
-    sigma, _ = dryden_parameters(tr["altitude_m"], plan.severity, min_altitude_m=ts.min_altitude_m)
+    # the same expression as inside dryden_series (XLA computes it once), not stacked
+    sigma_w = dryden_parameter_columns(tr["altitude_m"], plan.severity, ts.min_altitude_m)[0][2]
     ld = loads.load_inputs(tr["s_load"], air, tr["qbar_pa"], plan.cruise_qbar_pa, plan.ch0_over_chdelta,
                            tr["tas_m_per_s"], gust, ls, ts)
     k_law = loads.load_stiffness(tr["s_load"], air, ls)
@@ -306,7 +307,7 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
         s_load=tr["s_load"],
         k_load_n_per_m=k_law,
         x_load_offset_m=ld["x_load_offset"],
-        sigma_w_m_per_s=sigma[:, 2] * air,
+        sigma_w_m_per_s=sigma_w * air,
         gust_m_per_s=gust,
         turb_state=z,
         f_dist_n=ld["f_dist"],

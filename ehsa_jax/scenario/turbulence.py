@@ -99,7 +99,7 @@ def _poe_sigma(h_ft, row):
     return jnp.maximum(out, 0.0)
 
 
-def _parameters(altitude_m, severity, min_altitude_m: float):
+def dryden_parameter_columns(altitude_m, severity, min_altitude_m: float = 3.048):
     """σ (u, v, w) [m/s] and L (u, v, w) [m] of `dryden_parameters`, as three arrays each.
 
     Kept component by component (no trailing axis of 3) because the whole usage track is computed
@@ -138,7 +138,7 @@ def dryden_parameters(
 
     **Returns:** ``(sigma, length)``, each ``(*b, 3)`` for (u, v, w): σ [m/s], L [m].
     """
-    sigma, length = _parameters(altitude_m, severity, min_altitude_m)
+    sigma, length = dryden_parameter_columns(altitude_m, severity, min_altitude_m)
     shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in sigma + length))
     return tuple(jnp.stack([jnp.broadcast_to(a, shape) for a in c], -1) for c in (sigma, length))
 
@@ -209,15 +209,19 @@ def dryden_init(key, dtype=None) -> Float[Array, " 5"]:
     return jax.random.normal(key, (5,), dtype=dtype)
 
 
+def _unit_gust(z):
+    """The (u, v, w) gusts per unit intensity of the normalised state ``(*b, 5)``, as three arrays."""
+    return z[..., 0], 0.5 * (z[..., 1] + _SQRT3 * z[..., 2]), 0.5 * (z[..., 3] + _SQRT3 * z[..., 4])
+
+
 def dryden_output(z: Float[Array, "*b 5"], sigma: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
     """Gust velocities (u_g, v_g, w_g) [m/s] of the normalised state and the intensities σ [m/s]."""
-    unit = jnp.stack([z[..., 0], 0.5 * (z[..., 1] + _SQRT3 * z[..., 2]), 0.5 * (z[..., 3] + _SQRT3 * z[..., 4])], -1)
-    return sigma * unit
+    return sigma * jnp.stack(_unit_gust(z), -1)
 
 
 def _coefficient_columns(eta, length_m, airspeed_m_per_s, dt: float) -> list:
     """The 14 columns of `dryden_coefficients` as separate arrays, from the 5 columns of η and the
-    3 of L (sequences of arrays of one shape; see `_parameters` for why not stacked)."""
+    3 of L (sequences of arrays of one shape; see `dryden_parameter_columns` for why not stacked)."""
     v = jnp.maximum(jnp.asarray(airspeed_m_per_s), 0.1)
     au = dt * v / length_m[0]  # T/τ of u
     cols = [jnp.exp(-au), jnp.sqrt(-jnp.expm1(-2.0 * au)) * eta[0]]
@@ -281,7 +285,7 @@ def dryden_series(
     **Returns:** ``(gust, z)``: gust velocities (u_g, v_g, w_g) ``(n, 3)`` [m/s] and the
     normalised states ``(n, 5)``, with ``gust[k]`` the output of ``z[k]``.
     """
-    sigma, length = _parameters(altitude_m, severity, min_altitude_m)
+    sigma, length = dryden_parameter_columns(altitude_m, severity, min_altitude_m)
     return _sample(key, airspeed_m_per_s, sigma, length, dt, z0)
 
 
@@ -327,8 +331,7 @@ def _sample(key, airspeed_m_per_s, sigma, length_m, dt: float, z0):
         return _apply_coefficients(z, c), z
 
     _, zs = jax.lax.scan(body, z0, coef)
-    unit = (zs[:, 0], 0.5 * (zs[:, 1] + _SQRT3 * zs[:, 2]), 0.5 * (zs[:, 3] + _SQRT3 * zs[:, 4]))
-    return jnp.stack([s * u for s, u in zip(sigma, unit)], -1), zs
+    return jnp.stack([s * u for s, u in zip(sigma, _unit_gust(zs))], -1), zs
 
 
 def gust_force(
