@@ -165,7 +165,9 @@ def test_command_event_statistics_match_settings():
     c = sc.defaults().commands
     n, dt, rate = 200_000, 0.1, 5.0
     t0 = dt * jnp.arange(n, dtype=jnp.float64)
-    ev = jax.jit(lambda t: cm.track_events(jax.random.key(5), t, jnp.full_like(t, rate), dt, c))(t0)
+    drawn = jax.jit(lambda t: cm.track_events(jax.random.key(5), t, jnp.full_like(t, rate), dt, c, rate))(t0)
+    ev = drawn.events
+    assert int(np.asarray(drawn.dropped).sum()) == 0
     active, large = np.asarray(ev.active), np.asarray(ev.large)
     amp, dur = np.abs(np.asarray(ev.amplitude_m)), np.asarray(ev.duration_s)
     n_ev = active.sum()
@@ -186,6 +188,63 @@ def test_command_event_statistics_match_settings():
     assert np.median(amp[active]) < 1e-3 and share_large < 0.1
     sign = np.sign(np.asarray(ev.amplitude_m)[active])
     assert abs(sign.mean()) < 0.02
+
+
+def test_command_events_independent_across_slots_and_samples():
+    # each event takes its own attribute draw: no two active slots share one, and the attributes of
+    # consecutive events, of both slots of a sample and of neighbouring samples are uncorrelated
+    c = sc.defaults().commands
+    n, dt, rate = 200_000, 0.1, 8.0
+    t0 = dt * jnp.arange(n, dtype=jnp.float64)
+    ev = cm.track_events(jax.random.key(9), t0, jnp.full_like(t0, rate), dt, c, rate).events
+    act = np.asarray(ev.active)
+    rel = np.asarray(ev.onset_s) - np.asarray(t0)[None]
+    both = act[0] & act[1]
+    assert both.sum() > 10_000
+    onset_in = (rel / dt)[:, both]
+    assert abs(np.corrcoef(onset_in[0], onset_in[1])[0, 1]) < 0.03
+    assert np.all(onset_in[0] != onset_in[1])
+    a0 = np.asarray(ev.amplitude_m)[0][act[0]]
+    assert abs(np.corrcoef(np.abs(a0[:-1]), np.abs(a0[1:]))[0, 1]) < 0.02
+    # uniform onsets within the sample (Kolmogorov–Smirnov distance of 10^5 draws)
+    x = np.sort(onset_in[0])
+    ks = np.max(np.abs(x - (np.arange(1, x.size + 1) - 0.5) / x.size))
+    assert ks < 1.63 / np.sqrt(x.size)
+
+
+def test_command_events_beyond_the_reserve_are_dropped_and_counted():
+    # a reserve sized for a rate 10 x too low: the first E events are kept in sample order, the
+    # others counted in `dropped`, sample by sample, and the counts add up
+    c = sc.defaults().commands
+    n, dt, rate = 50_000, 0.1, 2.0
+    t0 = dt * jnp.arange(n, dtype=jnp.float64)
+    key = jax.random.key(11)
+    full = cm.track_events(key, t0, jnp.full_like(t0, rate), dt, c, rate)
+    low = cm.track_events(key, t0, jnp.full_like(t0, rate), dt, c, rate / 10)
+    cap = cm.event_capacity(n, dt, c, rate / 10)
+    n_full = np.asarray(full.events.active).sum(axis=0)
+    n_low = np.asarray(low.events.active).sum(axis=0)
+    assert int(np.asarray(full.dropped).sum()) == 0
+    assert n_low.sum() == cap and np.asarray(low.dropped).sum() == n_full.sum() - cap
+    np.testing.assert_array_equal(n_low + np.asarray(low.dropped), n_full)
+    last = np.flatnonzero(n_low)[-1]
+    assert np.all(np.asarray(low.dropped)[:last] == 0) and np.all(n_low[last + 1:] == 0)
+
+
+def test_event_capacity_bound_holds_for_a_high_rate():
+    # the Bernstein reserve at a risk of e^-4 (1.8 %) is exceeded in about that share of tracks or
+    # less (a bound), and at 1e-12 never in 400 tracks; the counts' spread is Poisson
+    c = sc.defaults().commands
+    n, dt, rate = 2_000, 0.1, 3.0
+    t0 = dt * jnp.arange(n, dtype=jnp.float64)
+    keys = jax.random.split(jax.random.key(13), 400)
+    counts = jax.vmap(lambda k: jnp.sum(cm.track_events(k, t0, jnp.full_like(t0, rate), dt, c, 100.0)
+                                        .events.active))(keys)
+    counts = np.asarray(counts)
+    assert counts.max() <= cm.event_capacity(n, dt, c, rate)
+    share = np.mean(counts > cm.event_capacity(n, dt, c, rate, log_risk=4.0))
+    assert share <= 0.03
+    assert 0.8 < counts.var() / counts.mean() < 1.2
 
 
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
@@ -228,7 +287,8 @@ def test_usage_counts_match_phase_rates_and_regenerated_events(flight, settings)
     assert counts[ph == -1].sum() == 0
     # the track's events are those of the flight's event key; each starts inside its sample
     dt = 1.0 / settings.usage_rate_hz
-    e = cm.track_events(flight.event_key, u.time_s, cm.phase_event_rate(u.phase, c, jnp.float64), dt, c)
+    e = cm.track_events(flight.event_key, u.time_s, cm.phase_event_rate(u.phase, c, jnp.float64), dt, c).events
+    assert int(np.asarray(u.n_cmd_dropped).sum()) == 0
     np.testing.assert_array_equal(np.asarray(e.active).sum(axis=0), counts)  # slots (M, N)
     np.testing.assert_array_equal(np.asarray(e.large).sum(axis=0), np.asarray(u.n_cmd_large))
     np.testing.assert_allclose(np.where(e.active, e.amplitude_m, 0.0), u.event_amplitude_m, rtol=1e-12, atol=0)

@@ -85,10 +85,10 @@ def test_sample_equals_the_step_by_step_update(getkey):
     gust, z = tb.dryden_series(key, v, h, 2, dt)
     sigma, length = tb.dryden_parameters(h, 2)
     with jax.threefry_partitionable(False):  # the scenario's stream layout
-        eta = jax.random.normal(jax.random.split(key)[1], (n, 5))
+        eta = jax.random.normal(jax.random.split(key)[1], (5, n))
     zk = z[0]
     for k in range(n - 1):
-        zk = tb.dryden_update(zk, eta[k], length[k], v[k], dt)
+        zk = tb.dryden_update(zk, eta[:, k], length[k], v[k], dt)
         np.testing.assert_allclose(z[k + 1], zk, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(gust, tb.dryden_output(z, sigma), rtol=1e-13, atol=1e-14)
 

@@ -436,6 +436,7 @@ UNMEASURABLE: dict[str, str] = {
     "f_dist_n": "disturbance force F_d: a model input, not measured",
     "f_dist_max_n": "disturbance force F_d: a model input, not measured",
     "severity": "scenario parameter of the simulation",
+    "n_cmd_dropped": "simulation flag: random commands beyond the usage track's reserve",
 }
 """Known columns the PHM system must not see, with the reason."""
 

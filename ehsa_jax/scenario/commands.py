@@ -16,8 +16,9 @@
 
 Random events are drawn per *usage-track sample*, at most ``max_events_per_sample`` M per sample
 (the Poisson count is truncated, P ≈ (λΔt)^{M+1}/(M+1)!), for the whole track at once from the
-flight's event key (`track_events`: 1 + 5M uniforms per sample in one call). The usage track keeps
-them; a high-fidelity window takes the events of its samples from the track, so windows and usage
+flight's event key (`track_events`: one uniform per sample for its count, and the attributes of
+the events, in sample order, from one draw sized by a tail bound on their number). The usage track
+keeps them; a high-fidelity window takes the events of its samples from the track, so windows and usage
 agree. The sum is rate limited (FCC rate limiter) and
 clipped to the stroke less a margin (`limit_command`).
 """
@@ -74,54 +75,95 @@ def _poisson_truncated(u, lam, m: int):
     return count
 
 
-def uniforms_per_sample(c: CommandSettings) -> int:
-    """Uniform numbers one usage sample's events take: the count, then M each of onset, size class,
-    sign, amplitude and duration."""
-    return 1 + 5 * c.max_events_per_sample
+def _exclusive_cumsum(x: Int[Array, " N"]) -> Int[Array, " N"]:
+    """Σ_{j<k} x_j for every k, as a sequential scan (2-3 × faster on the CPU than `jnp.cumsum` for
+    a 5-h track, 4 aircraft vmapped)."""
+    return jax.lax.scan(lambda acc, v: (acc + v, acc), jnp.zeros((), x.dtype), x)[1]
 
 
-def events_from_uniforms(u: Float[Array, "*n U"], t0_s, rate_per_s, dt_s: float, c: CommandSettings) -> CommandEvents:
-    """The random command events starting in usage samples [t0, t0 + dt) from their uniforms.
+def phase_rate_max(c: CommandSettings) -> float:
+    """The largest of the phase rates of `phase_event_rate` [1/s]."""
+    return max(c.event_rate_ground_per_s, c.event_rate_climb_per_s, c.event_rate_cruise_per_s,
+               c.event_rate_descent_per_s)
 
-    **Arguments:** ``u`` ``(*n, uniforms_per_sample(c))`` in [0, 1); ``t0_s`` sample starts ``(*n,)``
-    [s]; ``rate_per_s`` Poisson rate λ ``(*n,)`` [1/s]; ``dt_s`` usage sample interval [s].
 
-    **Returns:** `CommandEvents` with ``max_events_per_sample`` slots first, ``(M, *n)``: slot-major,
-    because on the CPU arithmetic on an array whose minor axis is the M = 2 slots costs ~10 × more
-    per element than on rows of samples (measured: 51 against 5.7 ns per element for the usage
-    measures' peak-speed terms, 4 aircraft vmapped).
+def event_capacity(n_samples: int, dt_s: float, c: CommandSettings, max_rate_per_s: float | None = None,
+                   log_risk: float = math.log(1e12)) -> int:
+    """Attribute draws E a track of ``n_samples`` samples reserves for its random commands [-].
+
+    The event count S = Σ_k min(N_k, M), N_k ~ Poisson(λ_k Δt), has mean and variance at most
+    Λ = n λ_max Δt and increments bounded by M, so Bernstein's inequality gives
+    P(S ≥ Λ + t) ≤ exp(−t² / (2(Λ + M t/3))); E = ⌈Λ + t⌉ with the t that makes it e^(−``log_risk``)
+    (10⁻¹² per track by default), at most n M. ``max_rate_per_s``: λ_max (default `phase_rate_max`).
     """
     m = c.max_events_per_sample
-    dtype = u.dtype
-    u = jnp.moveaxis(u, -1, 0)  # one transpose, then every column is a contiguous row
-    t0_s = jnp.asarray(t0_s, dtype)[None]
-    n = _poisson_truncated(u[0], jnp.asarray(rate_per_s, dtype) * dt_s, m)
-    u_t, u_l, u_s, ua, ud = (u[1 + j * m:1 + (j + 1) * m] for j in range(5))
-    active = jnp.arange(m, dtype=jnp.int32).reshape((m,) + (1,) * n.ndim) < n[None]
-    onset = t0_s + dt_s * u_t
+    rate = phase_rate_max(c) if max_rate_per_s is None else float(max_rate_per_s)
+    mean = n_samples * min(rate * dt_s, float(m))
+    a = 2.0 * log_risk * m / 3.0
+    t = 0.5 * (a + math.sqrt(a * a + 8.0 * log_risk * mean))
+    return max(1, min(n_samples * m, math.ceil(mean + t)))
+
+
+class TrackEvents(eqx.Module):
+    """The random command events of a track, ``(M, N)`` slot-major, and the events of each sample
+    that did not fit the reserved attribute draws (`event_capacity`; zero but with probability
+    below 10⁻¹² per track)."""
+
+    events: CommandEvents
+    dropped: Int[Array, " N"]
+
+
+@scenario_stream
+def track_events(event_key, t0_s: Float[Array, " N"], rate_per_s: Float[Array, " N"], dt_s: float,
+                 c: CommandSettings, max_rate_per_s: float | None = None) -> TrackEvents:
+    """Random command events of every usage sample of a flight (module doc), from the flight's
+    ``event_key``.
+
+    **Arguments:** ``t0_s`` sample starts ``(N,)`` [s]; ``rate_per_s`` Poisson rate λ ``(N,)``
+    [1/s]; ``dt_s`` usage sample interval [s]; ``max_rate_per_s`` a bound on λ for the attribute
+    draws reserved (default `phase_rate_max`; higher rates are drawn, and their events beyond the
+    reserve are counted in ``dropped``).
+
+    One uniform per sample gives its count n_k = min(N_k, M) (inverse CDF); the events take, in
+    sample order, the columns of one ``(5, E)`` draw of onset within the sample, size class, sign,
+    amplitude and duration, E = `event_capacity`: 1 + 5E/N ≈ 1.3 uniforms per sample for a 5-h
+    track at the phase rates, against 1 + 5M = 11 drawn per sample for every slot, the same law.
+
+    **Returns:** `TrackEvents`: `CommandEvents` ``(M, N)``, slot-major because on the CPU
+    arithmetic on an array whose minor axis is the M = 2 slots costs ~10 × more per element than
+    on rows of samples (measured: 51 against 5.7 ns per element for the usage measures' peak-speed
+    terms, 4 aircraft vmapped); ``dropped`` ``(N,)``.
+    """
+    m, n = c.max_events_per_sample, t0_s.shape[0]
+    dtype = jnp.result_type(t0_s)
+    cap = event_capacity(n, dt_s, c, max_rate_per_s)
+    k_count, k_attr = jax.random.split(event_key)
+    count = _poisson_truncated(jax.random.uniform(k_count, (n,), dtype), jnp.asarray(rate_per_s, dtype) * dt_s, m)
+    u_t, u_l, u_s, ua, ud = jax.random.uniform(k_attr, (5, cap), dtype)
+    idx = _exclusive_cumsum(count)[None] + jnp.arange(m, dtype=jnp.int32)[:, None]  # (M, N) event index
+    active = (jnp.arange(m, dtype=jnp.int32)[:, None] < count[None]) & (idx < cap)
+    dropped = count - jnp.sum(active, axis=0, dtype=jnp.int32)
+
+    def slots(per_event):  # (E,) -> (M, N)
+        return jnp.take(per_event, idx, mode="clip")
+
+    # The uniforms are taken to the slots and transformed there: a gather of a computed value
+    # fuses its computation into the gather's scalar loop (3 x slower here).
+    u_t, u_l, u_s, ua, ud = (slots(u) for u in (u_t, u_l, u_s, ua, ud))
     large = u_l < c.large_fraction
     sign = jnp.where(u_s < 0.5, 1.0, -1.0).astype(dtype)
     small_amp = jnp.minimum(-c.small_amplitude_m * jnp.log1p(-ua), c.small_amplitude_max_m)
     large_amp = c.large_amplitude_min_m + (c.large_amplitude_max_m - c.large_amplitude_min_m) * ua
     small_dur = c.small_duration_min_s + (c.small_duration_max_s - c.small_duration_min_s) * ud
     large_dur = c.large_duration_min_s + (c.large_duration_max_s - c.large_duration_min_s) * ud
-    return CommandEvents(
-        onset_s=onset,
+    events = CommandEvents(
+        onset_s=jnp.asarray(t0_s, dtype)[None] + dt_s * u_t,
         amplitude_m=sign * jnp.where(large, large_amp, small_amp),
         duration_s=jnp.where(large, large_dur, small_dur),
         large=large & active,
         active=active,
     )
-
-
-@scenario_stream
-def track_events(event_key, t0_s: Float[Array, " N"], rate_per_s: Float[Array, " N"], dt_s: float,
-                 c: CommandSettings) -> CommandEvents:
-    """Random command events of every usage sample of a flight, ``(M, N)`` (module doc), from the
-    flight's ``event_key``: one bulk draw of ``(N, uniforms_per_sample(c))`` uniforms."""
-    dtype = jnp.result_type(t0_s)
-    u = jax.random.uniform(event_key, (t0_s.shape[0], uniforms_per_sample(c)), dtype)
-    return events_from_uniforms(u, t0_s, rate_per_s, dt_s, c)
+    return TrackEvents(events=events, dropped=dropped)
 
 
 def pulse(t_rel_s: Float[Array, "*n"], duration_s, edge_fraction: float) -> Float[Array, "*n"]:

@@ -138,6 +138,7 @@ class UsageTrack(eqx.Module):
     n_cmd_small: Int[Array, " N"]  # small random commands starting in the sample
     n_cmd_large: Int[Array, " N"]  # large random commands starting in the sample
     cmd_travel_m: Float[Array, " N"]  # Σ 2|A| of random commands starting in the sample [m]
+    n_cmd_dropped: Int[Array, " N"]  # random commands of the sample beyond the track's reserve (0 but with P < 1e-12)
     event_onset_s: Float[Array, "M N"]  # onset of each random command slot (M per sample, slot-major) [s]
     event_amplitude_m: Float[Array, "M N"]  # signed amplitude of each slot, 0 where no command [m]
     event_duration_s: Float[Array, "M N"]  # duration of each slot [s]
@@ -288,7 +289,8 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
     k_law = loads.load_stiffness(tr["s_load"], air, ls)
     temp_f = fluid_temperature_track(tr, plan, dt, settings)
     ps, pr = env.slow_pressures(k_press, n, dt, plan.p_supply_offset_pa, plan.p_return_offset_pa, es, dtype)
-    events = cmd.track_events(event_key, t, cmd.phase_event_rate(tr["phase"], c, dtype), dt, c)
+    drawn = cmd.track_events(event_key, t, cmd.phase_event_rate(tr["phase"], c, dtype), dt, c)
+    events = drawn.events
     basic = cmd.basic_events(plan.t_takeoff_s, plan.t_top_of_climb_s, plan.t_top_of_descent_s, plan.t_landing_s, c)
     x_b = cmd.basic_command(t, tr["phase"], basic, c, dt)
     incidence = jnp.where(air > 0, gust_across(gust, ts) / jnp.maximum(tr["tas_m_per_s"], 1.0), 0.0)
@@ -320,6 +322,7 @@ def usage_track(key, plan: FlightPlan, event_key, settings: ScenarioSettings) ->
         n_cmd_small=jnp.sum(events.active & ~events.large, axis=0).astype(jnp.int32) * v.astype(jnp.int32),
         n_cmd_large=jnp.sum(events.large, axis=0).astype(jnp.int32) * v.astype(jnp.int32),
         cmd_travel_m=travel * vf,
+        n_cmd_dropped=drawn.dropped * v.astype(jnp.int32),
         event_onset_s=events.onset_s,
         event_amplitude_m=jnp.where(events.active, events.amplitude_m, 0.0),
         event_duration_s=events.duration_s,
@@ -353,7 +356,8 @@ def sample_flight(key, settings: ScenarioSettings, dtype=None) -> Flight:
 def usage_summary(flight: Flight, settings: ScenarioSettings) -> dict[str, Array]:
     """Flight-level usage figures (scalars), for fault growth and the dataset's flight table.
 
-    ``air_time_h`` [h]; ``phase_<name>_s`` [s]; ``n_cmd_small``, ``n_cmd_large`` [-];
+    ``air_time_h`` [h]; ``phase_<name>_s`` [s]; ``n_cmd_small``, ``n_cmd_large``, ``n_cmd_dropped``
+    (random commands drawn but beyond the track's reserve, `commands.event_capacity`: a flag) [-];
     ``cmd_travel_m`` [m]; ``f_dist_rms_n``, ``f_dist_max_n`` [N]; ``k_load_mean_n_per_m`` (airborne)
     [N/m]; ``temp_fluid_mean_k``, ``temp_fluid_max_k`` [K]; ``cruise_altitude_m``, ``cruise_mach``,
     ``severity``.
@@ -369,6 +373,7 @@ def usage_summary(flight: Flight, settings: ScenarioSettings) -> dict[str, Array
     out.update(
         n_cmd_small=jnp.sum(u.n_cmd_small),
         n_cmd_large=jnp.sum(u.n_cmd_large),
+        n_cmd_dropped=jnp.sum(u.n_cmd_dropped),
         cmd_travel_m=jnp.sum(u.cmd_travel_m),
         f_dist_rms_n=jnp.sqrt(jnp.sum(air * u.f_dist_n**2) / n_air),
         f_dist_max_n=jnp.max(jnp.abs(u.f_dist_n)),
