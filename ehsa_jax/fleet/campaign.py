@@ -72,8 +72,8 @@ A sparse flight still pays the usage/fault phase in full, so the schedule bounds
 at that phase, not at zero. Measured (configs/paper.toml, 3 aircraft on 2 CPU devices, idle): a
 chunk of 30 flights 67 s sparse against 164 s dense for the jet pipe, 78 against 170 s for the
 demagnetization, 199 against 288 s for the crack (whose spring-moment rainflow is the costliest
-usage measure); the rod-end campaign's sparse chunk of 40 flights 69 s, about 80 % of it the
-usage/fault phase.
+usage measure); the rod-end campaign's sparse chunk of 40 flights 47 s (medians of 3 chunks), of
+which 23 s is the usage/fault phase alone (the same chunk with no record simulated).
 The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
