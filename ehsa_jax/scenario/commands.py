@@ -92,7 +92,8 @@ def event_capacity(n_samples: int, dt_s: float, c: CommandSettings, max_rate_per
     """Attribute draws E a track of ``n_samples`` samples reserves for its random commands [-].
 
     The event count S = Σ_k min(N_k, M), N_k ~ Poisson(λ_k Δt), has mean and variance at most
-    Λ = n λ_max Δt and increments bounded by M, so Bernstein's inequality gives
+    Λ = n λ_max Δt (the variance by the Poisson Poincaré inequality, Var f(N) ≤ λ for a
+    1-Lipschitz f) and increments bounded by M, so Bernstein's inequality gives
     P(S ≥ Λ + t) ≤ exp(−t² / (2(Λ + M t/3))); E = ⌈Λ + t⌉ with the t that makes it e^(−``log_risk``)
     (10⁻¹² per track by default), at most n M. ``max_rate_per_s``: λ_max (default `phase_rate_max`).
     """
