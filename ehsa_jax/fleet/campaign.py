@@ -104,7 +104,8 @@ idle, records left out): 13.3 and 13.2 s per chunk against 16.1 and 20.1 s with 
 padded to 4 and sharded (medians of 3 chunks, two interleaved pairs). Every device vmaps all the
 aircraft, so the usage/fault phase is bit-identical however it is sharded; every other computation
 is per aircraft or per record, so the sharded campaign equals the unsharded one (to float32
-round-off in the features of the record batches, whose per-device size differs: tests/test_fleet.py).
+round-off in the features of the record batches, whose per-device size differs:
+tests/test_fleet.py).
 
 **Several processes** (JAX's multi-process runtime, `ehsa_jax.distributed`; `ehsa_jax.cli.fleet`
 says how to launch). The mesh spans every process's devices; each chunk's results and the fault
@@ -134,6 +135,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -468,7 +470,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         out = jax.lax.scan(body, None, jax.tree.map(lambda a: jnp.concatenate([a, a]), xs))[1]
         return jax.tree.map(lambda a: a[:1], out)
 
-    def one_flight(models, st: FleetState, inc):
+    def one_flight(st: FleetState, inc):
         faults, usage = jax.vmap(advance, in_axes=(0, 0, 0, 0, None, None))(
             models, st.faults, st.usage, inc, st.flight, laws)
         now, after = status(models, st.faults), status(models, faults)
@@ -500,9 +502,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         spec = PartitionSpec("batch")
         gen = jax.shard_map(scenarios, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
     per = gen(flight_keys, flights, flown(window_slots), flown(check_slots))  # leaves (C, A, ...)
-    state, grown = jax.lax.scan(lambda st, inc: one_flight(models, st, inc), state, per.pop("inc"))
-    state = FleetState(key=key_next, flight=state.flight, faults=state.faults, usage=state.usage,
-                       active=state.active)
+    state, grown = jax.lax.scan(one_flight, eqx.tree_at(lambda st: st.key, state, key_next), per.pop("inc"))
     per.update(grown)
     flight_idx = per.pop("flight")
     # (C, A, ...) -> (A, C, ...): aircraft-major, so that sharding the flattened batch splits aircraft.
