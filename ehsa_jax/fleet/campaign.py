@@ -24,7 +24,10 @@ step per controller tick for hundreds of systems instead of tens. Memory is boun
 (∝ chunk × aircraft × (K + 4) × ticks), whatever the number of flights. The whole chunk is one
 jitted function, compiled once per schedule variant. (Generating the scenarios of all flights of a
 chunk in one vmap instead of the scan measured slower here, 90 vs 51 s per chunk of the paper
-campaign.)
+campaign.) Under a reduced schedule (below) the scan generates the usage alone, and the records'
+inputs are generated apart for the flights that fly them (`check_records` needs no usage track; a
+window flight's track is drawn again from its key: the same numbers), so memory and work follow the
+records flown, not the chunk.
 
 **Campaigns.** `run_campaign` runs the healthy campaign (``campaign.flights`` flights of every
 aircraft, no fault) and then every run-to-failure campaign of ``[[faults.campaign]]``
@@ -74,9 +77,11 @@ A sparse flight still pays the usage/fault phase in full, so the schedule bounds
 at that phase, not at zero. Measured (configs/paper.toml, 3 aircraft on 2 CPU devices, idle): a
 chunk of 30 flights 67 s sparse against 164 s dense for the jet pipe, 78 against 170 s for the
 demagnetization, 199 against 288 s for the crack (whose spring-moment rainflow is the costliest
-usage measure); the rod-end campaign's sparse chunk of 40 flights 50 s (medians of 3 chunks, 53 s
-with the usage/fault phase sharded over aircraft, back to back), of which 13 s is the usage/fault
-phase alone (the same chunk with no record simulated; "Devices").
+usage measure). The rod-end campaign's sparse chunk, measured on a later, faster 2-core host: 200
+flights (10 check and 5 window flights per aircraft) in 36.4 s, of which 23.7 s is the usage/fault
+phase alone (the same chunk with no record simulated), against 11.7 s per chunk of 40 (1 window
+and 2 check flights per aircraft: record batches of 24 windows and 24 check configurations, too
+small to fill two devices), so 0.18 against 0.29 s per flight (medians of 3 and 5 chunks).
 The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
@@ -100,7 +105,7 @@ flights, all aircraft vmapped), so no device idles whatever the number of aircra
 devices divide the chunk (a chunk they do not divide is generated unsharded); the growth scan and
 the flattened record batches (aircraft × flights × records) follow the aircraft. Measured on the
 rod-end campaign's sparse chunk (configs/paper.toml, 3 aircraft × 40 flights, 2 CPU devices,
-idle, records left out): 13.3 and 13.2 s per chunk against 16.1 and 20.1 s with the aircraft
+idle, records left out, the slower host): 13.3 and 13.2 s per chunk against 16.1 and 20.1 s with the aircraft
 padded to 4 and sharded (medians of 3 chunks, two interleaved pairs). Every device vmaps all the
 aircraft, so the usage/fault phase is bit-identical however it is sharded; every other computation
 is per aircraft or per record, so the sharded campaign equals the unsharded one (to float32
@@ -302,58 +307,55 @@ def check_conditions(check: PairInputs, cond: dict):
     ], axis=-1)
 
 
+def _flight_keys(key):
+    """The keys of one flight: usage track, windows, check, window noise, check noise."""
+    return jax.random.split(key, 5)
+
+
+def check_records(key, cfg: CampaignConfig) -> dict:
+    """The pre-flight check records of the flight of ``key`` (the same as `flight_scenario`'s, without
+    its usage track): ``check`` `PairInputs` ``(4, T_c)``, their noise keys ``key_c`` and conditions
+    ``W_c`` ``(4, n_W)``."""
+    _, _, k_check, _, k_nc = _flight_keys(key)
+    check = S.preflight_inputs(k_check, cfg.scenario, cfg.jnp_dtype)
+    cond = S.preflight_conditions(k_check, cfg.scenario, cfg.jnp_dtype)
+    return dict(check=check, key_c=jax.random.split(k_nc, S.N_CONFIGURATIONS), W_c=check_conditions(check, cond))
+
+
 def flight_scenario(key, flight_index, cfg: CampaignConfig, windows=True, checks=True, measures=None):
     """The scenario of one flight of one aircraft: usage track, usage, and the inputs of its records.
 
     Depends only on the flight's key and index (the environment does not depend on the faults), so
-    all flights of a chunk are generated in parallel. ``windows`` / ``checks`` (Python or traced
-    bools, not batched over aircraft): whether the flight's windows / checks are flown; where they
-    are not (a sparse schedule), their inputs and conditions are zeros and are not generated (a
-    `lax.cond`), which leaves every other output and the keys unchanged. ``measures``: the usage
-    measure groups computed (`ehsa_jax.faults.usage.flight_measures`; None: all).
+    all flights of a chunk are generated in parallel, and a record's inputs can be generated apart
+    from the flight's usage (the same numbers). ``windows`` / ``checks`` (Python bools): whether the
+    window / check records (inputs, noise keys, conditions) are returned (the check records need no
+    usage track: `check_records` draws them alone). ``measures``:
+    the usage measure groups computed (`ehsa_jax.faults.usage.flight_measures`; None: all).
 
-    **Returns:** dict with the window and check inputs (`PairInputs` ``(K, T_w)``, ``(4, T_c)``), their
-    sensor-noise keys, conditions ``W_w`` ``(K, n_W)`` / ``W_c`` ``(4, n_W)``, start times ``t_w`` /
-    ``t_c`` [s], the flight ``summary`` and its usage increments ``inc`` (`state.flight_usage`).
+    **Returns:** dict with the window records (``win`` `PairInputs` ``(K, T_w)``, ``key_w``, ``W_w``
+    ``(K, n_W)``) and check records (``check`` ``(4, T_c)``, ``key_c``, ``W_c`` ``(4, n_W)``) where
+    asked for, start times ``t_w`` / ``t_c`` [s], the flight ``summary`` and its usage increments
+    ``inc`` (`state.flight_usage`).
     """
     s, dtype = cfg.scenario, cfg.jnp_dtype
-    k_flight, k_win, k_check, k_nw, k_nc = jax.random.split(key, 5)
+    k_flight, k_win, k_check, k_nw, _ = _flight_keys(key)
     flight = S.sample_flight(k_flight, s, dtype)
     cond = S.preflight_conditions(k_check, s, dtype)
 
-    def window_records():
+    out = {}
+    if windows:
         win = S.window_inputs(k_win, flight, s, flight_index)
-        return win, window_conditions(flight, win, s)
-
-    def check_records():
-        check = S.preflight_inputs(k_check, s, dtype)
-        return check, check_conditions(check, cond)
-
-    win, W_w = _generated_if(windows, window_records)
-    check, W_c = _generated_if(checks, check_records)
+        out.update(win=win, key_w=jax.random.split(k_nw, s.windows.count), W_w=window_conditions(flight, win, s))
+    if checks:
+        out.update(check_records(key, cfg))
     summary = S.usage_summary(flight, s)
     exc = gust_exceedances(flight.usage.f_dist_n, cfg.gust_exceedance_n)
     summary["gust_exceedances"] = exc
     i0 = window_start_index(flight, s)
-    return dict(
-        win=win, check=check,
-        key_w=jax.random.split(k_nw, s.windows.count), key_c=jax.random.split(k_nc, S.N_CONFIGURATIONS),
-        W_w=W_w, W_c=W_c,
-        t_w=flight.usage.time_s[i0], t_c=cond["t_start_s"],
-        summary=summary, inc=flight_usage(summary, exc, flight_index % 2, flight, s,
-                                          **({} if measures is None else dict(measures=measures))),
-    )
-
-
-def _generated_if(flag, make):
-    """``make()`` where ``flag`` holds, zeros of its shapes where it does not (not generated)."""
-    if flag is True:
-        return make()
-
-    def zeros():
-        return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(make))
-
-    return zeros() if flag is False else jax.lax.cond(flag, make, zeros)
+    out.update(t_w=flight.usage.time_s[i0], t_c=cond["t_start_s"], summary=summary,
+               inc=flight_usage(summary, exc, flight_index % 2, flight, s,
+                                **({} if measures is None else dict(measures=measures))))
+    return out
 
 
 def advance(models, faults, usage: UsageState, inc: dict, flight_index, laws: "FaultLaws"):
@@ -434,7 +436,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
     **Returns:** the state after the chunk and the chunk's results, leaves ``(A, C, ...)``:
     ``moments_w`` `Moments` ``(A, C, K)``, ``moments_c`` ``(A, C, 4)`` (zeros where not flown),
     ``failed_w``, ``failed_c``, ``has_w``, ``has_c`` (record flown), ``W_w`` ``(A, C, K, n_W)``,
-    ``W_c``, ``t_w``, ``t_c`` [s], ``faults`` ``(A, C, 2, n_T)`` and ``size_pct`` [% of critical],
+    ``W_c``, ``t_w`` (these three zeros where not flown too), ``t_c`` [s], ``faults`` ``(A, C, 2, n_T)`` and ``size_pct`` [% of critical],
     ``health`` ``(A, C, 2)`` during the flight, ``active`` (the aircraft flew it), ``fails``
     ``(A, C, 2)`` (the actuator failed at the end of it), ``hours0`` (flight hours before it) [h],
     ``summary`` (dict ``(A, C)``), ``usage`` `UsageState` after each flight, ``flight`` ``(C,)``.
@@ -444,24 +446,15 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
     n_c, k_w = cfg.chunk, cfg.scenario.windows.count
     status = jax.vmap(laws.status)
 
-    # The usage/fault phase: lax.scan over the chunk's flights, vmap over aircraft; the inputs of
-    # records a sparse schedule does not fly are not generated.
-    def flown(slots):
-        if slots is None:
-            return None
-        m = np.zeros((n_c,), bool)
-        m[np.asarray(slots, np.int64)] = True
-        return jnp.asarray(m)
-
-    def scenarios(keys, flights, w_on, c_on):
+    # The usage/fault phase: lax.scan over the chunk's flights, vmap over aircraft. Under a sparse
+    # schedule the records' inputs are generated apart, for the flights that fly them only.
+    def scenarios(keys, flights, windows, checks):
         """`flight_scenario` of the flights ``(C', A)``: a scan over flights of a vmap over aircraft."""
         def body(_, xs):
-            k, f, w, c = xs
-            w = True if w is None else w
-            c = True if c is None else c
-            return None, jax.vmap(lambda kk: flight_scenario(kk, f, cfg, w, c, measures))(k)
+            k, f = xs
+            return None, jax.vmap(lambda kk: flight_scenario(kk, f, cfg, windows, checks, measures))(k)
 
-        xs = (keys, flights, w_on, c_on)
+        xs = (keys, flights)
         if flights.shape[0] > 1:
             return jax.lax.scan(body, None, xs)[1]
         # XLA inlines a loop of one trip and fuses it with its surroundings, which moves the last
@@ -469,6 +462,15 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         # for any number of flights per device, so the phase is bit-identical however it is sharded.
         out = jax.lax.scan(body, None, jax.tree.map(lambda a: jnp.concatenate([a, a]), xs))[1]
         return jax.tree.map(lambda a: a[:1], out)
+
+    def window_records(keys, flights):
+        """The window records of the flights ``(S, A)`` (`flight_scenario`, a vmap over both), with
+        their start times from the same computation."""
+        def one(k, f):
+            out = flight_scenario(k, f, cfg, True, False, measures)
+            return {name: out[name] for name in ("win", "key_w", "W_w", "t_w")}
+
+        return jax.vmap(jax.vmap(one, in_axes=(0, None)))(keys, flights)
 
     def one_flight(st: FleetState, inc):
         faults, usage = jax.vmap(advance, in_axes=(0, 0, 0, 0, None, None))(
@@ -497,11 +499,20 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
 
     key_next, flight_keys = jax.lax.scan(chain, state.key, None, length=n_c)  # (A,), (C, A)
     flights = state.flight + jnp.arange(n_c, dtype=state.flight.dtype)
-    gen = scenarios
+
+    def gen(keys, flights):
+        return scenarios(keys, flights, window_slots is None, check_slots is None)
+
     if mesh is not None and n_c % mesh.devices.size == 0:
         spec = PartitionSpec("batch")
-        gen = jax.shard_map(scenarios, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
-    per = gen(flight_keys, flights, flown(window_slots), flown(check_slots))  # leaves (C, A, ...)
+        gen = jax.shard_map(gen, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+    per = gen(flight_keys, flights)  # leaves (C, A, ...)
+    # A sparse schedule's records: generated for the flights that fly them only, (S, A, ...).
+    if window_slots is not None:
+        idx = np.asarray(window_slots, np.int32)
+        per.update(window_records(flight_keys[idx], flights[idx]))
+    if check_slots is not None:
+        per.update(jax.vmap(jax.vmap(lambda k: check_records(k, cfg)))(flight_keys[np.asarray(check_slots, np.int32)]))
     state, grown = jax.lax.scan(one_flight, eqx.tree_at(lambda st: st.key, state, key_next), per.pop("inc"))
     per.update(grown)
     flight_idx = per.pop("flight")
@@ -513,27 +524,29 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
     fs = fault_state(state.faults, faults_sim)
     p_flight = jax.vmap(jax.vmap(laws.apply, in_axes=(None, 0)), in_axes=(0, 0))(fleet, fs)  # (A, C, ...)
 
-    def records(inputs, keys, n_rec, segments, slots):
+    def records(inputs, keys, cond, n_rec, segments, slots):
+        """Simulate the records ``(A, S, n_rec)`` of the flights ``slots`` (None: all): their moments,
+        failure flags and ``cond`` (their conditions, a tree), in the chunk's layout ``(A, C, n_rec)``
+        (zeros where not flown), and which flights flew them."""
         idx = np.arange(n_c) if slots is None else np.asarray(slots, np.int32)
         n_s = len(idx)
-        sel = (lambda a: a) if slots is None else (lambda a: a[:, idx])
-        p = jax.tree.map(lambda a: jnp.broadcast_to(sel(a)[:, :, None], (n_a, n_s, n_rec) + a.shape[2:]), p_flight)
-        m, failed = _simulate_records(_flatten(p, 3), _flatten(jax.tree.map(sel, inputs), 3),
-                                      _flatten(jax.tree.map(sel, keys), 3), segments, cfg, mesh)
+        p = jax.tree.map(lambda a: jnp.broadcast_to(a[:, idx, None], (n_a, n_s, n_rec) + a.shape[2:]), p_flight)
+        m, failed = _simulate_records(_flatten(p, 3), _flatten(inputs, 3), _flatten(keys, 3), segments, cfg, mesh)
         shape = (n_a, n_s, n_rec)
         m = jax.tree.map(lambda a: a.reshape(shape + a.shape[1:]), m)
-        failed = failed.reshape(shape)
+        out = (m, failed.reshape(shape), cond)
         flown = np.zeros((n_c,), bool)
         flown[idx] = True
         if slots is not None:  # back into the chunk's layout, zeros where not flown
-            m = jax.tree.map(lambda a: jnp.zeros((n_a, n_c) + a.shape[2:], a.dtype).at[:, idx].set(a), m)
-            failed = jnp.zeros((n_a, n_c, n_rec), bool).at[:, idx].set(failed)
-        return m, failed, jnp.broadcast_to(jnp.asarray(flown), (n_a, n_c))
+            out = jax.tree.map(lambda a: jnp.zeros((n_a, n_c) + a.shape[2:], a.dtype).at[:, idx].set(a), out)
+        return *out, jnp.broadcast_to(jnp.asarray(flown), (n_a, n_c))
 
     n_warm = round(cfg.warmup_s * cfg.scenario.windows.rate_hz)
-    m_w, f_w, h_w = records(per.pop("win"), per.pop("key_w"), k_w, window_segments(cfg.scenario, n_warm), window_slots)
-    m_c, f_c, h_c = records(per.pop("check"), per.pop("key_c"), S.N_CONFIGURATIONS,
-                            check_segments(cfg.scenario, n_warm), check_slots)
+    m_w, f_w, (W_w, t_w), h_w = records(per.pop("win"), per.pop("key_w"), (per.pop("W_w"), per.pop("t_w")), k_w,
+                                        window_segments(cfg.scenario, n_warm), window_slots)
+    m_c, f_c, W_c, h_c = records(per.pop("check"), per.pop("key_c"), per.pop("W_c"), S.N_CONFIGURATIONS,
+                                 check_segments(cfg.scenario, n_warm), check_slots)
+    per.update(W_w=W_w, t_w=t_w, W_c=W_c)
     per.update(moments_w=m_w, moments_c=m_c, failed_w=f_w, failed_c=f_c, has_w=h_w, has_c=h_c, flight=flight_idx)
     return state, per
 
