@@ -694,7 +694,8 @@ def test_sparse_chunk_generates_only_the_flown_records_and_they_equal_the_full_o
     _, sparse = CMP.chunk_function(cfg, CMP.HEALTHY_LAWS, window_slots=(0,), check_slots=(1,))(fl, None, st)
     np.testing.assert_array_equal(np.asarray(sparse["has_w"]), [[True, False]] * 2)
     np.testing.assert_array_equal(np.asarray(sparse["has_c"]), [[False, True]] * 2)
-    # the inputs generated inside a lax.cond are compiled apart: equal to float32 round-off
+    # the flown records' inputs are generated apart from the usage scan (another compilation): equal
+    # to float32 round-off
     for name, flown, skipped in (("W_w", 0, 1), ("W_c", 1, 0)):
         np.testing.assert_allclose(np.asarray(sparse[name][:, flown]), np.asarray(full[name][:, flown]), rtol=1e-6)
         assert np.all(np.asarray(sparse[name][:, skipped]) == 0.0)
@@ -800,12 +801,19 @@ def test_faulty_aircraft_alone_fly_the_healthy_campaigns_flights(runs, faulty_on
     # Ids, flights, times and the fault state are exact (A: all but the censor flag, the faulty
     # aircraft's life ends). Float blocks: the same inputs and keys, but XLA vectorises a batch of 1
     # aircraft (4 records) otherwise than one of 2 (8), so float32 sums differ in the last bits (the
-    # window means of W by <= 1 ulp) and the quantised closed loop turns an occasional last-bit
-    # difference into one LSB, as between the sharded and the unsharded campaign (below).
+    # window means of W by ulps of their partial sums) and the quantised closed loop turns an
+    # occasional last-bit difference into one LSB, as between the sharded and the unsharded
+    # campaign (below).
     cols = [j for j, n in enumerate(ds.A_var) if n != "censored"]
     np.testing.assert_array_equal(_block(ds, "A")[pre][:, cols], _block(healthy, "A")[h_pre][:, cols])
     np.testing.assert_array_equal(_block(ds, "T")[pre], _block(healthy, "T")[h_pre])
-    np.testing.assert_allclose(_block(ds, "W")[pre], _block(healthy, "W")[h_pre], rtol=1e-6)
+    # A window mean of ~10^4 float32 terms that nearly cancel (the gust force's) moves, under another
+    # summation order, by ulps of its partial sums, not of the result: 9e-7 N in a mean of -0.104 N
+    # (8.6e-6 of it) on a CPU whose codegen orders the two batches' sums differently, 2.1e-8 of that
+    # column's scale (358 N). Hence the bound relative to each column's scale.
+    w, w_h = _block(ds, "W")[pre], _block(healthy, "W")[h_pre]
+    w_scale = np.max(np.abs(w_h), axis=0)
+    assert np.all(np.abs(w - w_h) <= 1e-6 * w_scale), np.max(np.abs(w - w_h) / w_scale, axis=0)
     worst = {}
     for blk in ("X_s", "X_v"):
         x, y = _block(ds, blk)[pre], _block(healthy, blk)[h_pre]
