@@ -436,10 +436,11 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
     **Returns:** the state after the chunk and the chunk's results, leaves ``(A, C, ...)``:
     ``moments_w`` `Moments` ``(A, C, K)``, ``moments_c`` ``(A, C, 4)`` (zeros where not flown),
     ``failed_w``, ``failed_c``, ``has_w``, ``has_c`` (record flown), ``W_w`` ``(A, C, K, n_W)``,
-    ``W_c``, ``t_w`` (these three zeros where not flown too), ``t_c`` [s], ``faults`` ``(A, C, 2, n_T)`` and ``size_pct`` [% of critical],
-    ``health`` ``(A, C, 2)`` during the flight, ``active`` (the aircraft flew it), ``fails``
-    ``(A, C, 2)`` (the actuator failed at the end of it), ``hours0`` (flight hours before it) [h],
-    ``summary`` (dict ``(A, C)``), ``usage`` `UsageState` after each flight, ``flight`` ``(C,)``.
+    ``W_c``, ``t_w`` (these three zeros where not flown too), ``t_c`` [s], ``faults``
+    ``(A, C, 2, n_T)`` and ``size_pct`` [% of critical], ``health`` ``(A, C, 2)`` during the
+    flight, ``active`` (the aircraft flew it), ``fails`` ``(A, C, 2)`` (the actuator failed at the
+    end of it), ``hours0`` (flight hours before it) [h], ``summary`` (dict ``(A, C)``), ``usage``
+    `UsageState` after each flight, ``flight`` ``(C,)``.
     """
     laws = fault_laws() if laws is None else laws
     n_a = state.key.shape[0]
