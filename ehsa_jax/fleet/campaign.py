@@ -74,14 +74,15 @@ the flights before the onset sparse and every flight after it dense: those fligh
 campaign's flights of the same aircraft (see "Faulty aircraft alone"), and the chunk that holds
 the onset stays sparse (the decision is taken at its start). p = 100 keeps a whole life sparse.
 A sparse flight still pays the usage/fault phase in full, so the schedule bounds a campaign's cost
-at that phase, not at zero. Measured (configs/paper.toml, 3 aircraft on 2 CPU devices, idle): a
-chunk of 30 flights 67 s sparse against 164 s dense for the jet pipe, 78 against 170 s for the
-demagnetization, 199 against 288 s for the crack (whose spring-moment rainflow is the costliest
-usage measure). The rod-end campaign's sparse chunk, measured on a later, faster 2-core host: 200
-flights (10 check and 5 window flights per aircraft) in 36.4 s, of which 23.7 s is the usage/fault
-phase alone (the same chunk with no record simulated), against 11.7 s per chunk of 40 (1 window
-and 2 check flights per aircraft: record batches of 24 windows and 24 check configurations, too
-small to fill two devices), so 0.18 against 0.29 s per flight (medians of 3 and 5 chunks).
+at that phase, not at zero. Measured (configs/paper.toml, 3 aircraft on 2 CPU devices of a 2-core
+AMD EPYC host, idle; `experiments/bench_campaign.py --faults`, the first chunk after compiling): a
+chunk of 30 flights 17.6 s sparse against 38.2 s dense for the jet pipe, 17.9 against 35.2 s for
+the demagnetization, 20.3 against 36.0 s for the crack (whose spring-moment rainflow is the
+costliest usage measure). The rod-end campaign's sparse chunk of 200 flights (10 check and 5
+window flights per aircraft) took 36.4 s (median of 3), of which 23.7 s is the usage/fault phase
+alone (the same chunk with no record simulated), against 11.7 s per chunk of 40 (median of 5; 1
+window and 2 check flights per aircraft: record batches of 24 windows and 24 check configurations,
+too small to fill two devices), so 0.18 against 0.29 s per flight.
 The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
