@@ -105,13 +105,13 @@ the chunk's flights split over the mesh (`jax.shard_map`; each device scans its 
 flights, all aircraft vmapped), so no device idles whatever the number of aircraft, where the
 devices divide the chunk (a chunk they do not divide is generated unsharded); the growth scan and
 the flattened record batches (aircraft × flights × records) follow the aircraft. Measured on the
-rod-end campaign's sparse chunk (configs/paper.toml, 3 aircraft × 40 flights, 2 CPU devices,
-idle, records left out, the slower host): 13.3 and 13.2 s per chunk against 16.1 and 20.1 s with the aircraft
-padded to 4 and sharded (medians of 3 chunks, two interleaved pairs). Every device vmaps all the
-aircraft, so the usage/fault phase is bit-identical however it is sharded; every other computation
-is per aircraft or per record, so the sharded campaign equals the unsharded one (to float32
-round-off in the features of the record batches, whose per-device size differs:
-tests/test_fleet.py).
+rod-end campaign's sparse chunk (configs/paper.toml, 3 aircraft × 40 flights, 2 CPU devices of
+an earlier, slower 2-core host, idle, records left out): 13.3 and 13.2 s per chunk against 16.1
+and 20.1 s with the aircraft padded to 4 and sharded (medians of 3 chunks, two interleaved
+pairs). Every device vmaps all the aircraft, so the usage/fault phase is bit-identical however it
+is sharded; every other computation is per aircraft or per record, so the sharded campaign equals
+the unsharded one (to float32 round-off in the features of the record batches, whose per-device
+size differs: tests/test_fleet.py).
 
 **Several processes** (JAX's multi-process runtime, `ehsa_jax.distributed`; `ehsa_jax.cli.fleet`
 says how to launch). The mesh spans every process's devices; each chunk's results and the fault
