@@ -323,37 +323,45 @@ def check_records(key, cfg: CampaignConfig) -> dict:
     return dict(check=check, key_c=jax.random.split(k_nc, S.N_CONFIGURATIONS), W_c=check_conditions(check, cond))
 
 
+def window_records(key, flight_index, cfg: CampaignConfig, flight: S.Flight | None = None) -> dict:
+    """The in-flight window records of the flight of ``key`` (those of `flight_scenario`):
+    ``win`` `PairInputs` ``(K, T_w)``, their noise keys ``key_w``, conditions ``W_w`` ``(K, n_W)``
+    and start times ``t_w`` ``(K,)`` [s]. ``flight``: its `S.Flight` where already drawn (else drawn
+    from the key: the same track)."""
+    s = cfg.scenario
+    k_flight, k_win, _, k_nw, _ = _flight_keys(key)
+    flight = S.sample_flight(k_flight, s, cfg.jnp_dtype) if flight is None else flight
+    win = S.window_inputs(k_win, flight, s, flight_index)
+    return dict(win=win, key_w=jax.random.split(k_nw, s.windows.count), W_w=window_conditions(flight, win, s),
+                t_w=flight.usage.time_s[window_start_index(flight, s)])
+
+
 def flight_scenario(key, flight_index, cfg: CampaignConfig, windows=True, checks=True, measures=None):
     """The scenario of one flight of one aircraft: usage track, usage, and the inputs of its records.
 
     Depends only on the flight's key and index (the environment does not depend on the faults), so
     all flights of a chunk are generated in parallel, and a record's inputs can be generated apart
     from the flight's usage (the same numbers). ``windows`` / ``checks`` (Python bools): whether the
-    window / check records (inputs, noise keys, conditions) are returned (the check records need no
-    usage track: `check_records` draws them alone). ``measures``:
-    the usage measure groups computed (`ehsa_jax.faults.usage.flight_measures`; None: all).
+    window / check records are returned (`window_records`, `check_records`: each draws them alone
+    from the key too). ``measures``: the usage measure groups computed
+    (`ehsa_jax.faults.usage.flight_measures`; None: all).
 
-    **Returns:** dict with the window records (``win`` `PairInputs` ``(K, T_w)``, ``key_w``, ``W_w``
-    ``(K, n_W)``) and check records (``check`` ``(4, T_c)``, ``key_c``, ``W_c`` ``(4, n_W)``) where
-    asked for, start times ``t_w`` / ``t_c`` [s], the flight ``summary`` and its usage increments
-    ``inc`` (`state.flight_usage`).
+    **Returns:** dict with the window records (``win``, ``key_w``, ``W_w``, ``t_w``) and the check
+    records (``check``, ``key_c``, ``W_c``) where asked for, the check start times ``t_c`` [s], the
+    flight ``summary`` and its usage increments ``inc`` (`state.flight_usage`).
     """
     s, dtype = cfg.scenario, cfg.jnp_dtype
-    k_flight, k_win, k_check, k_nw, _ = _flight_keys(key)
+    k_flight, _, k_check, _, _ = _flight_keys(key)
     flight = S.sample_flight(k_flight, s, dtype)
-    cond = S.preflight_conditions(k_check, s, dtype)
-
     out = {}
     if windows:
-        win = S.window_inputs(k_win, flight, s, flight_index)
-        out.update(win=win, key_w=jax.random.split(k_nw, s.windows.count), W_w=window_conditions(flight, win, s))
+        out.update(window_records(key, flight_index, cfg, flight))
     if checks:
         out.update(check_records(key, cfg))
     summary = S.usage_summary(flight, s)
     exc = gust_exceedances(flight.usage.f_dist_n, cfg.gust_exceedance_n)
     summary["gust_exceedances"] = exc
-    i0 = window_start_index(flight, s)
-    out.update(t_w=flight.usage.time_s[i0], t_c=cond["t_start_s"], summary=summary,
+    out.update(t_c=S.preflight_conditions(k_check, s, dtype)["t_start_s"], summary=summary,
                inc=flight_usage(summary, exc, flight_index % 2, flight, s,
                                 **({} if measures is None else dict(measures=measures))))
     return out
@@ -465,15 +473,6 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         out = jax.lax.scan(body, None, jax.tree.map(lambda a: jnp.concatenate([a, a]), xs))[1]
         return jax.tree.map(lambda a: a[:1], out)
 
-    def window_records(keys, flights):
-        """The window records of the flights ``(S, A)`` (`flight_scenario`, a vmap over both), with
-        their start times from the same computation."""
-        def one(k, f):
-            out = flight_scenario(k, f, cfg, True, False, measures)
-            return {name: out[name] for name in ("win", "key_w", "W_w", "t_w")}
-
-        return jax.vmap(jax.vmap(one, in_axes=(0, None)))(keys, flights)
-
     def one_flight(st: FleetState, inc):
         faults, usage = jax.vmap(advance, in_axes=(0, 0, 0, 0, None, None))(
             models, st.faults, st.usage, inc, st.flight, laws)
@@ -512,7 +511,8 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
     # A sparse schedule's records: generated for the flights that fly them only, (S, A, ...).
     if window_slots is not None:
         idx = np.asarray(window_slots, np.int32)
-        per.update(window_records(flight_keys[idx], flights[idx]))
+        per.update(jax.vmap(jax.vmap(lambda k, f: window_records(k, f, cfg), in_axes=(0, None)))(
+            flight_keys[idx], flights[idx]))
     if check_slots is not None:
         per.update(jax.vmap(jax.vmap(lambda k: check_records(k, cfg)))(flight_keys[np.asarray(check_slots, np.int32)]))
     state, grown = jax.lax.scan(one_flight, eqx.tree_at(lambda st: st.key, state, key_next), per.pop("inc"))
