@@ -26,7 +26,13 @@ the same tick on a batch of one.
   stops, −200 ± 5177i 1/s, lies outside Heun's stability region at 2e-4 s). The amplifier
   (−1e4 1/s) is what holds plain Heun to 1e-4 s; with it taken exactly, ``dt = 2e-4`` s keeps the
   validation responses within 0.11 % of the reference (plain Heun at 2e-4 s: 1.7 %), at half
-  the vector-field evaluations per tick;
+  the vector-field evaluations per tick. It does not hold while the first stage rests on its
+  nozzle stop: that contact mode (≈ −1950 ± 11100i 1/s) is outside Heun's stability region at
+  2e-4 s (|1 + z + z²/2| ≈ 2.2) and inside it at 1e-4 s (0.92). A 20 mm step with the jet pipe
+  offset by 20 µm (a jet-pipe fault near failure) goes non-finite at 2e-4 s, where Heun at 1e-4 s
+  stays within 0.02 % of the reference (the stop case of ``experiments/solver_study.py``), and
+  without the offset the 20 mm step's peak jet deflection comes out half the reference's. Use it
+  at 2e-4 s only where the jet stays off its stop;
 - any `diffrax.AbstractSolver` instance, driven by one `diffrax.diffeqsolve` per tick with the
   ``stepsize_controller`` given (default `diffrax.ConstantStepSize` at ``dt``; a
   `diffrax.PIDController` gives adaptive research runs). The batch is one ODE for diffrax: an

@@ -103,6 +103,24 @@ def test_fixed_step_agrees_with_reference(quiet, getkey):
     assert tree_allclose(a.virtual, c.virtual, rtol=1e-9, atol=1e-12)  # same Heun through diffrax
 
 
+def test_default_scheme_resolves_the_nozzle_stop(quiet, getkey):
+    # A 20 mm step with the jet pipe offset by 20 µm drives the jet onto its 30.5 µm nozzle stop,
+    # whose contact mode (≈ −1950 ± 11100i 1/s) bounds the explicit step: the default scheme must
+    # stay stable and close to the reference there (etd_heun at 2e-4 s diverges on this case).
+    p = eqx.tree_at(lambda q: q.actuators.first_stage.x_j0, quiet, jnp.full((2,), 20e-6))
+    cmd, _ = R.step_command(p, 20e-3, duration_s=0.3)
+    inp = R.command_inputs(p, cmd)
+    key = getkey()
+    a = sim.simulate(p, inp, key)
+    b = sim.simulate(p, inp, key, solver="reference")
+    assert not bool(a.failed)
+    jet_ref = float(jnp.max(jnp.abs(b.virtual["x_jet"][:, 0])))
+    assert jet_ref > 0.95 * float(p.actuators.first_stage.x_j_max[0])  # the case reaches the stop
+    err = float(jnp.max(jnp.abs(a.virtual["y_rod"][:, 0] - b.virtual["y_rod"][:, 0]))) / 20e-3
+    assert err < 0.01
+    assert float(jnp.max(jnp.abs(a.virtual["x_jet"][:, 0]))) == pytest.approx(jet_ref, rel=0.1)
+
+
 def test_jit_equals_no_jit(quiet, getkey):
     # Eager mode dispatches every operation from Python: three ticks (30 Heun steps) suffice.
     cmd, _ = R.step_command(quiet, 1e-3, duration_s=0.003, t_step=0.001)

@@ -126,7 +126,9 @@ to one process's (tests/test_distributed.py).
 
 **Solver.** ``campaign.solver`` and ``campaign.dt_s`` choose the integration of the windows and
 checks (`ehsa_jax.simulate.simulate_batch`; default Heun at 1e-4 s). ``"etd_heun"`` at 2e-4 s
-takes half the vector-field evaluations per tick; tests/test_fleet.py checks that every X_s
+takes half the vector-field evaluations per tick, but diverges where the jet pipe rests on its
+nozzle stop (a grown jet-pipe offset under a large command: `ehsa_jax.simulate`, "Solvers"), so it
+is no choice for a jet-pipe campaign; tests/test_fleet.py checks that every X_s
 feature of check and window records under it stays within 0.2 of its sensor-noise standard
 deviation of Heun at 1e-4 s (same inputs and noise keys). Measured on a dense chunk of a fault
 campaign (3 aircraft × 30 flights of the paper, 2 CPU devices): 91.7 s against 93.5 s, ~2 %.

@@ -16,7 +16,8 @@ Layout (``configs/paper.toml``, ``configs/quick.toml``)::
     shard = true                 # spread the aircraft (or the records) over all devices (jax.sharding)
     solver = "heun"              # integration scheme of the windows and checks (ehsa_jax.simulate:
     dt_s = 1.0e-4                # "heun", "etd_heun", "rk4") and its largest step [s]; "etd_heun" at
-                                 # 2e-4 s: half the vector-field evaluations (docs/design.md "Scale")
+                                 # 2e-4 s: half the vector-field evaluations, unstable with the jet on
+                                 # its nozzle stop (ehsa_jax.simulate "Solvers": not for jet-pipe faults)
     tolerances = "tolerances.toml"  # optional: production tolerance bands the fleet is drawn from,
                                  # relative to this file (default: the shipped configs/tolerances.toml,
                                  # ehsa_jax.tolerances)
