@@ -45,11 +45,15 @@ def bulk_modulus(fl: FluidParams, p, temp):
     p = fl.p_vapour + ramp(p - fl.p_vapour, 1e3)
     pg = p - fl.p_atm
     e_l = fl.bulk_liquid * (1.0 - fl.bulk_temp_coeff * (temp - fl.temp_ref)) + fl.bulk_press_coeff * ramp(pg, 1e3)
-    # With r = p_a / p: (p_a/p)^{1/n} = r^{1/n} and (p_a^{1/n}/n) p^{-(n+1)/n} = r^{1/n} / (n p),
-    # so a single power serves numerator and denominator.
-    r_n = jnp.exp(jnp.log(fl.p_atm / p) / fl.polytropic)
-    e = e_l * (1.0 + fl.air_fraction * r_n) / (1.0 + fl.air_fraction * r_n * e_l / (fl.polytropic * p))
-    return 1.0 / (1.0 / e + fl.wall_compliance)
+    # With r = p_a / p: (p_a/p)^{1/n} = r^{1/n} and (p_a^{1/n}/n) p^{-(n+1)/n} = r^{1/n} r / (n p_a),
+    # so one power and one division by p serve numerator and denominator; with E = N / D,
+    # β_e = 1 / (1/E + D/(E_wall t)) = N / (D + N D/(E_wall t)): two divisions in all.
+    inv_n = 1.0 / fl.polytropic
+    r = fl.p_atm / p
+    a_rn = fl.air_fraction * jnp.exp(jnp.log(r) * inv_n)
+    num = e_l * (1.0 + a_rn)
+    den = 1.0 + a_rn * e_l * r * (inv_n / fl.p_atm)
+    return num / (den + num * fl.wall_compliance)
 
 
 # ------------------------------------------------------------------------------------------
@@ -74,6 +78,18 @@ def edge_openings(mt: MeteringParams, x_v):
     return (one(x_v - laps[..., 0]), one(-x_v - laps[..., 1]), one(-x_v - laps[..., 2]), one(x_v - laps[..., 3]))
 
 
+def _edge_openings_squared(mt: MeteringParams, x_v):
+    """Squares o² of `edge_openings` (PA, AT, PB, BT) [m²], without the square roots."""
+    c2 = mt.clearance**2
+    laps = mt.laps
+
+    def one(u):
+        r = ramp(u, mt.ramp_eps)
+        return r * r + c2
+
+    return (one(x_v - laps[..., 0]), one(-x_v - laps[..., 1]), one(-x_v - laps[..., 2]), one(x_v - laps[..., 3]))
+
+
 def metering_flows(mt: MeteringParams, hy: HydraulicsParams, x_v, p1, p2, p_s, p_r, mode_area, rho, nu):
     r"""Flows from the servo-valve into chambers 1 and 2 through the mode valve [m³/s].
 
@@ -87,17 +103,22 @@ def metering_flows(mt: MeteringParams, hy: HydraulicsParams, x_v, p1, p2, p_s, p
     metering edges that drives the flow force [Pa].
     """
     a_path2 = 1.0 / (1.0 / hy.passage_area**2 + 1.0 / jnp.maximum(mode_area, 1e-12) ** 2)
-    k_flow = mt.cd * jnp.sqrt(2.0 / rho)
+    k_flow = mt.cd * jnp.sqrt(2.0 / rho) * mt.width
     dp_tr_coef = 0.5 * rho * (mt.re_tr * nu / (2.0 * mt.cd)) ** 2  # Δp_tr = coef / opening²
+    w2 = mt.width * mt.width
 
-    def edge(o, dp):
-        a_edge = mt.width * o
-        a_eff = a_edge * jnp.sqrt(a_path2 / (a_edge * a_edge + a_path2))
-        q = k_flow * a_eff * ssqrt(dp, dp_tr_coef / (o * o))
+    def edge(o2, dp):
+        # With s = A_path² / (A_edge² + A_path²) (A_edge = w o), A_eff = A_edge sqrt(s), and
+        # ssqrt(Δp, coef / o²) = o Δp / (Δp² o⁴ + coef²)^{1/4}, so
+        # Q = C_d sqrt(2/ρ) w o² Δp sqrt(s / sqrt(Δp² o⁴ + coef²)): the edge's law with two
+        # divisions and two roots (written out, it takes three and four).
+        s = a_path2 / (w2 * o2 + a_path2)
+        dpo2 = dp * o2
+        q = k_flow * o2 * dp * jnp.sqrt(s / jnp.sqrt(dpo2 * dpo2 + dp_tr_coef * dp_tr_coef))
         # Share of the path's drop that falls on the metering edge (series orifices: ∝ 1/A²).
-        return q, dp * a_path2 / (a_path2 + a_edge * a_edge)
+        return q, dp * s
 
-    o_pa, o_at, o_pb, o_bt = edge_openings(mt, x_v)
+    o_pa, o_at, o_pb, o_bt = _edge_openings_squared(mt, x_v)
     q_pa, d_pa = edge(o_pa, p_s - p1)
     q_at, d_at = edge(o_at, p1 - p_r)
     q_pb, d_pb = edge(o_pb, p_s - p2)
