@@ -2,11 +2,12 @@
 
 docs/design.md "Scale": logging 4 channels at 1 kHz for the whole fleet would be ≈ 290 GB, so features
 are computed *inside* the simulation loop. `moments_accumulator` is an accumulator
-``(init, update)`` for `ehsa_jax.simulate.simulate_batch(acc=...)`: at every controller tick it
-folds the tick's record into running moments (Welford/Chan, numerically stable in float32) of a
-fixed set of channels, separately for each actuator and for each of a few static tick segments
-(``[start, stop)`` tick ranges, e.g. the whole window after a warm-up, or the settle and sine
-segments of the pre-flight check). Moments are *mergeable* (`merge`): windows pool into a flight
+``(init, update, finish)`` for `ehsa_jax.simulate.simulate_batch(acc=...)`: at every controller
+tick it folds the tick's record into running moments (Welford/Chan, numerically stable in float32)
+of a fixed set of channels, separately for each actuator and for each of a few static tick
+segments (``[start, stop)`` tick ranges, e.g. the whole window after a warm-up, or the settle and
+sine segments of the pre-flight check), at the cost of one update per tick however many segments
+overlap there. Moments are *mergeable* (`merge`): windows pool into a flight
 or a phase, and the chunks of a full-flight simulation pool into the whole flight, exactly as if
 one accumulator had seen all the ticks.
 
@@ -101,41 +102,78 @@ def channels(rec: dict) -> Float[Array, "C 2"]:
 
 
 def moments_accumulator(segments: Sequence[tuple[int, int]], dtype):
-    r"""An accumulator ``(init, update)`` of `Moments` over static tick ``segments``.
+    r"""An accumulator ``(init, update, finish)`` of `Moments` over static tick ``segments``.
 
     **Arguments:**
-    - ``segments``: ``[(start, stop), ...]`` tick ranges (Python ints, half open) counted separately;
-      ticks outside every segment (a warm-up) are skipped.
+    - ``segments``: ``[(start, stop), ...]`` tick ranges (Python ints, half open), which may overlap
+      (a whole record and its parts); ticks outside every segment (a warm-up) are skipped.
     - ``dtype``: floating dtype of the moments (the simulation's).
 
-    **Returns:** ``(init, update)`` with ``update(moments, record) -> moments`` for one system
-    (`simulate_batch` vmaps it). Welford's update with a 0/1 segment mask ``m``:
-    n' = n + m, x̄' = x̄ + m (x − x̄)/n', M2' = M2 + m (x − x̄)(x − x̄'), C' = C + m (i − ī)(x_v − x̄_v').
+    **Returns:** ``(init, update, finish)`` for one system (`simulate_batch` vmaps them):
+    ``update(state, record) -> state`` at each tick, ``finish(state) -> Moments`` of the segments.
+
+    The segment ends cut the tick axis into elementary intervals (at most 2S − 1), each inside the
+    same segments throughout. A tick updates the moments of its one interval by Welford's step,
+    n' = n + 1, x̄' = x̄ + (x − x̄)/n', M2' = M2 + (x − x̄)(x − x̄'), C' = C + (i − ī)(x_v − x̄_v'),
+    and `finish` pools each segment's consecutive intervals (`merge`, contiguous; Chan's formulas,
+    exact in exact arithmetic). So a tick costs one update whatever the number of segments: a
+    pre-flight check's six overlapping segments cost six per tick counted segment by segment.
     """
     seg = np.asarray(segments, dtype=np.int64).reshape(-1, 2)
-    start, stop = jnp.asarray(seg[:, 0], jnp.int32), jnp.asarray(seg[:, 1], jnp.int32)
-    init = zeros(seg.shape[0], dtype)
+    ends = np.unique(np.clip(seg, 0, None))
+    # Interval j = [ends[j], ends[j + 1]); the intervals of segment s are lo[s] .. hi[s] - 1.
+    lo = np.searchsorted(ends, np.clip(seg[:, 0], 0, None))
+    hi = np.searchsorted(ends, np.clip(seg[:, 1], 0, None))
+    n_int = max(len(ends) - 1, 1)
+    used = np.zeros((n_int,), bool)
+    for a, b in zip(lo, hi):
+        used[a:b] = True
+    cuts = jnp.asarray(ends[1:-1], jnp.int32)  # interior interval ends
+    first_tick, last_tick = (int(ends[0]), int(ends[-1])) if len(ends) else (0, 0)
+    used_j = jnp.asarray(used)
+    init = zeros(n_int, dtype)
 
     def update(acc: Moments, rec: dict) -> Moments:
         x = channels(rec).astype(dtype)  # (C, 2)
         k = acc.tick
-        inside = (k >= start) & (k < stop)
-        m = inside.astype(dtype)  # (S,)
-        first = (k == start) & inside
-        n1 = acc.n + m
-        delta = x[None] - acc.mean  # (S, C, 2)
-        mean1 = acc.mean + (m / jnp.maximum(n1, 1.0))[:, None, None] * delta
-        m2 = acc.m2 + m[:, None, None] * delta * (x[None] - mean1)
-        cxy = acc.cxy + m[:, None] * delta[:, _C["i"]] * (x[None, _C["xv"]] - mean1[:, _C["xv"]])
+        j = jnp.sum((k >= cuts).astype(jnp.int32))
+        inside = (k >= first_tick) & (k < last_tick) & used_j[j]
+        n0, mean0 = acc.n[j], acc.mean[j]
+        n1 = n0 + 1.0
+        delta = x - mean0
+        mean1 = mean0 + delta * (1.0 / n1)
         y = x[_C["y"]]
-        step = jnp.where(first[:, None], 0.0, jnp.abs(y[None] - acc.y_last))
-        return Moments(
-            n=n1, mean=mean1, m2=m2, cxy=cxy, travel=acc.travel + m[:, None] * step,
-            y_first=jnp.where(first[:, None], y[None], acc.y_first),
-            y_last=jnp.where(inside[:, None], y[None], acc.y_last), tick=k + 1,
+        fresh = n0 == 0
+        row = dict(
+            n=n1, mean=mean1, m2=acc.m2[j] + delta * (x - mean1),
+            cxy=acc.cxy[j] + delta[_C["i"]] * (x[_C["xv"]] - mean1[_C["xv"]]),
+            travel=acc.travel[j] + jnp.where(fresh, 0.0, jnp.abs(y - acc.y_last[j])),
+            y_first=jnp.where(fresh, y, acc.y_first[j]), y_last=y,
         )
 
-    return init, update
+        def put(store, new):
+            return store.at[j].set(jnp.where(inside, new, store[j]))
+
+        return Moments(**{f: put(getattr(acc, f), v) for f, v in row.items()}, tick=k + 1)
+
+    def finish(acc: Moments) -> Moments:
+        fields = ("n", "mean", "m2", "cxy", "travel", "y_first", "y_last")
+        zero = jnp.zeros((), jnp.int32)
+
+        def row(i):
+            return Moments(**{f: getattr(acc, f)[i] for f in fields}, tick=zero)
+
+        out = []
+        for a, b in zip(lo, hi):
+            m = row(a) if b > a else Moments(**{f: jnp.zeros_like(getattr(acc, f)[0]) for f in fields}, tick=zero)
+            for i in range(a + 1, b):
+                m = merge(m, row(i), contiguous=True)
+            out.append(m)
+        if not out:
+            return zeros(0, dtype)
+        return Moments(**{f: jnp.stack([getattr(m, f) for m in out]) for f in fields}, tick=acc.tick)
+
+    return init, update, finish
 
 
 def merge(a: Moments, b: Moments, *, contiguous: bool = False) -> Moments:

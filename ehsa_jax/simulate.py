@@ -111,8 +111,9 @@ CONVERTERS = ("adc", "ideal")
 N_NOISE = sens.N_NOISE  # standard normals drawn per system and tick
 
 # An accumulator lets callers reduce the recorded signals inside the loop (features of long
-# flights) instead of storing them: ``(init, update)`` with ``update(acc, record) -> acc``.
-Accumulator = tuple[Any, Callable[[Any, dict], Any]]
+# flights) instead of storing them: ``(init, update)`` with ``update(acc, record) -> acc``, or
+# ``(init, update, finish)`` whose ``finish(acc)`` maps the final value to the result.
+Accumulator = tuple[Any, Callable[[Any, dict], Any]] | tuple[Any, Callable[[Any, dict], Any], Callable[[Any], Any]]
 
 
 class SimState(eqx.Module):
@@ -464,7 +465,7 @@ def _run(params: PairParams, inputs: PairInputs, keys, state0: SimState, current
     batch = inputs.x_cmd.shape[0]
     params_e = _engine_params(params)
     dtype = params.dtype
-    acc_init, acc_update = acc if acc is not None else (None, None)
+    acc_init, acc_update, acc_finish = (None, None, None) if acc is None else (tuple(acc) + (None,))[:3]
 
     def body(carry, xs):
         state, acc_val = carry
@@ -485,6 +486,8 @@ def _run(params: PairParams, inputs: PairInputs, keys, state0: SimState, current
     xs = (jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), inputs), cur)
     acc0 = None if acc is None else jax.tree.map(lambda a: jnp.broadcast_to(a, (batch,) + jnp.shape(a)), acc_init)
     (state_end, acc_end), out = jax.lax.scan(body, (state0, acc0), xs)
+    if acc_finish is not None:
+        acc_end = jax.vmap(acc_finish)(acc_end)
     out = jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), out)  # time-major scan outputs -> batch-major
     n_ticks = inputs.x_cmd.shape[1]
     period = 1.0 / params.controller.rate_hz
@@ -554,7 +557,8 @@ def simulate_batch(
     - ``save_state``: also return the state at every tick.
     - ``record``: ``True`` (every signal), ``False`` (none: stream through ``acc``), or a tuple of
       names (module table) to store only those.
-    - ``acc``: accumulator ``(init, update)`` reduced over ticks inside the loop (sees every signal).
+    - ``acc``: accumulator ``(init, update)`` or ``(init, update, finish)`` reduced over ticks inside
+      the loop (sees every signal); the result's ``acc`` is the final value, through ``finish``.
     - ``current``: open-loop servo currents ``(B, T, 2)`` [A]; ``open_loop``: ``(B,)`` bool mask of
       the systems that apply it (default: all, when ``current`` is given); the others run closed loop.
     - ``checkpoint``: wrap each tick in `jax.checkpoint` (reverse-mode gradients store one state per tick).

@@ -522,13 +522,13 @@ def test_moments_merge_equal_one_pass(getkey):
     dtype = jnp.float64
     n = 300
     rec, i, xv, y = _fake_records(getkey(), n, dtype)
-    init, update = F.moments_accumulator(((0, n),), dtype)
-    run = jax.jit(lambda recs, init: jax.lax.scan(lambda a, r: (update(a, r), None), init, recs)[0])
+    init, update, finish = F.moments_accumulator(((0, n),), dtype)
+    run = jax.jit(lambda recs, init: finish(jax.lax.scan(lambda a, r: (update(a, r), None), init, recs)[0]))
     whole = run(rec, init)
-    i1, u1 = F.moments_accumulator(((0, 120),), dtype)
-    i2, u2 = F.moments_accumulator(((0, n - 120),), dtype)
-    first = jax.lax.scan(lambda a, r: (u1(a, r), None), i1, jax.tree.map(lambda a: a[:120], rec))[0]
-    second = jax.lax.scan(lambda a, r: (u2(a, r), None), i2, jax.tree.map(lambda a: a[120:], rec))[0]
+    i1, u1, f1 = F.moments_accumulator(((0, 120),), dtype)
+    i2, u2, f2 = F.moments_accumulator(((0, n - 120),), dtype)
+    first = f1(jax.lax.scan(lambda a, r: (u1(a, r), None), i1, jax.tree.map(lambda a: a[:120], rec))[0])
+    second = f2(jax.lax.scan(lambda a, r: (u2(a, r), None), i2, jax.tree.map(lambda a: a[120:], rec))[0])
     merged = F.merge(first, second, contiguous=True)
     for name in ("n", "mean", "m2", "cxy", "travel", "y_first", "y_last"):
         np.testing.assert_allclose(getattr(merged, name), getattr(whole, name), rtol=1e-9, atol=1e-15, err_msg=name)
@@ -548,13 +548,41 @@ def test_moments_merge_equal_one_pass(getkey):
     np.testing.assert_allclose(meas["err_rms_m"][0], jnp.sqrt(jnp.mean(err**2, 0)), rtol=1e-10)
     np.testing.assert_allclose(meas["err_mean_m"][0], jnp.mean(err, 0), rtol=1e-10)
     # a warm-up outside the segment is skipped; a masked piece contributes nothing
-    i3, u3 = F.moments_accumulator(((50, n),), dtype)
-    late = jax.lax.scan(lambda a, r: (u3(a, r), None), i3, rec)[0]
+    i3, u3, f3 = F.moments_accumulator(((50, n),), dtype)
+    late = f3(jax.lax.scan(lambda a, r: (u3(a, r), None), i3, rec)[0])
     np.testing.assert_allclose(F.derive(late)[0]["i_mean_a"][0], jnp.mean(i[50:], 0), rtol=1e-10)
     empty = F.masked(second, jnp.asarray(False))
     same = F.merge(first, empty, contiguous=True)
     np.testing.assert_array_equal(same.mean, first.mean)
     np.testing.assert_array_equal(same.travel, first.travel)
+
+
+def test_moments_of_overlapping_segments_equal_each_segment_alone(getkey):
+    # The segments of a pre-flight check overlap (the whole record and its parts) and leave gaps
+    # and a warm-up; each segment's moments must equal a two-pass computation over its own ticks.
+    dtype = jnp.float64
+    n = 400
+    rec, i, xv, y = _fake_records(getkey(), n, dtype)
+    segments = ((20, 380), (20, 60), (350, 380), (250, 350), (60, 200), (200, 250), (390, 395), (100, 100))
+    init, update, finish = F.moments_accumulator(segments, dtype)
+    m = jax.jit(lambda recs: finish(jax.lax.scan(lambda a, r: (update(a, r), None), init, recs)[0]))(rec)
+    assert m.n.shape == (len(segments),) and int(m.tick) == n
+    x = np.asarray(jax.vmap(F.channels)(rec))  # (T, C, 2)
+    for s, (a, b) in enumerate(segments):
+        seg = x[a:b]
+        np.testing.assert_array_equal(m.n[s], b - a)
+        if b == a:  # an empty segment stays empty
+            np.testing.assert_array_equal(m.mean[s], 0.0)
+            continue
+        np.testing.assert_allclose(m.mean[s], seg.mean(0), rtol=1e-10, atol=1e-14, err_msg=f"mean {s}")
+        np.testing.assert_allclose(m.m2[s], ((seg - seg.mean(0)) ** 2).sum(0), rtol=1e-9, atol=1e-14, err_msg=f"m2 {s}")
+        ci, cx = F.CHANNELS.index("i"), F.CHANNELS.index("xv")
+        cxy = ((seg[:, ci] - seg[:, ci].mean(0)) * (seg[:, cx] - seg[:, cx].mean(0))).sum(0)
+        np.testing.assert_allclose(m.cxy[s], cxy, rtol=1e-9, atol=1e-18, err_msg=f"cxy {s}")
+        ys = np.asarray(y)[a:b]
+        np.testing.assert_allclose(m.travel[s], np.abs(np.diff(ys, axis=0)).sum(0), rtol=1e-10, atol=1e-15)
+        np.testing.assert_array_equal(m.y_first[s], ys[0])
+        np.testing.assert_array_equal(m.y_last[s], ys[-1])
 
 
 @pytest.mark.slow
