@@ -457,3 +457,40 @@ def test_exponential_heun_at_twice_the_step(quiet, getkey):
     from ehsa_jax.model import pair
     xm = np.asarray(etd.states[-50:, pair.index(pair.ACT.XM, 0): pair.index(pair.ACT.XM, 0) + 2])
     assert np.all(np.ptp(xm, axis=0) < 1e-9)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_sensor_noise_is_standard_normal_independent_and_seeded(dtype):
+    # The per-tick sensor noise (each system's key folded with the tick): standard normal,
+    # independent across ticks, systems and channels, and a function of (key, tick) alone.
+    # 512 systems x 400 ticks x 20 draws = 4.1e6 draws.
+    n_sys, n_ticks = 512, 400
+    keys = jax.random.split(jax.random.key(11), n_sys)
+    ticks = jnp.arange(n_ticks, dtype=jnp.int32)
+    draw = jax.jit(jax.vmap(lambda t: sim._tick_noise(keys, jnp.full((n_sys,), t, jnp.int32), dtype)))
+    z = np.asarray(draw(ticks), np.float64)  # (T, B, N)
+    assert draw(ticks).dtype == dtype
+    np.testing.assert_array_equal(z, np.asarray(draw(ticks)))  # deterministic
+    n = z.size
+    assert abs(z.mean()) < 5.0 / np.sqrt(n)
+    assert abs(z.var() - 1.0) < 5.0 * np.sqrt(2.0 / n)
+    assert abs(np.mean(z**4) - 3.0) < 5.0 * np.sqrt(96.0 / n)
+    ref = np.asarray(jax.random.normal(jax.random.key(12), (n,), jnp.float32), np.float64)
+    for q in (0.001, 0.01, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99, 0.999):
+        # quantiles of the two samples agree to the sampling error of a quantile (5 sigma)
+        se = np.sqrt(q * (1 - q) / n) / (np.exp(-0.5 * np.quantile(ref, q) ** 2) / np.sqrt(2 * np.pi))
+        assert abs(np.quantile(z, q) - np.quantile(ref, q)) < 5.0 * np.sqrt(2.0) * se, q
+
+    def corr(a, b):
+        a, b = a.ravel() - a.mean(), b.ravel() - b.mean()
+        return float(np.dot(a, b) / np.sqrt(np.dot(a, a) * np.dot(b, b))), a.size
+
+    half = sim.N_NOISE // 2
+    for a, b in ((z[1:], z[:-1]),                    # consecutive ticks of one system
+                 (z[:, 1:], z[:, :-1]),              # neighbouring systems at one tick
+                 (z[..., :half], z[..., half:]),     # the two halves of a tick's draws
+                 (z[..., 1:], z[..., :-1])):         # neighbouring channels
+        r, m = corr(a, b)
+        assert abs(r) < 5.0 / np.sqrt(m), r
+    other = np.asarray(sim._tick_noise(jax.random.split(jax.random.key(13), n_sys), jnp.zeros((n_sys,), jnp.int32), dtype))
+    assert not np.allclose(other, z[0])
