@@ -117,7 +117,8 @@ def moments_accumulator(segments: Sequence[tuple[int, int]], dtype):
     n' = n + 1, x̄' = x̄ + (x − x̄)/n', M2' = M2 + (x − x̄)(x − x̄'), C' = C + (i − ī)(x_v − x̄_v'),
     and `finish` pools each segment's consecutive intervals (`merge`, contiguous; Chan's formulas,
     exact in exact arithmetic). So a tick costs one update whatever the number of segments: a
-    pre-flight check's six overlapping segments cost six per tick counted segment by segment.
+    pre-flight check's six overlapping segments cost one per tick, not six. Intervals in a gap
+    between segments are accumulated and never read.
     """
     seg = np.asarray(segments, dtype=np.int64).reshape(-1, 2)
     ends = np.unique(np.clip(seg, 0, None))
@@ -125,19 +126,15 @@ def moments_accumulator(segments: Sequence[tuple[int, int]], dtype):
     lo = np.searchsorted(ends, np.clip(seg[:, 0], 0, None))
     hi = np.searchsorted(ends, np.clip(seg[:, 1], 0, None))
     n_int = max(len(ends) - 1, 1)
-    used = np.zeros((n_int,), bool)
-    for a, b in zip(lo, hi):
-        used[a:b] = True
     cuts = jnp.asarray(ends[1:-1], jnp.int32)  # interior interval ends
     first_tick, last_tick = (int(ends[0]), int(ends[-1])) if len(ends) else (0, 0)
-    used_j = jnp.asarray(used)
     init = zeros(n_int, dtype)
 
     def update(acc: Moments, rec: dict) -> Moments:
         x = channels(rec).astype(dtype)  # (C, 2)
         k = acc.tick
         j = jnp.sum((k >= cuts).astype(jnp.int32))
-        inside = (k >= first_tick) & (k < last_tick) & used_j[j]
+        inside = (k >= first_tick) & (k < last_tick)
         n0, mean0 = acc.n[j], acc.mean[j]
         n1 = n0 + 1.0
         delta = x - mean0
