@@ -55,7 +55,7 @@ def speed(params, solver, dt, seconds=1.0, repeats=3):
     return float(np.median(ts)) / seconds
 
 
-def stop_case(params, key, solver, dt, ref=None):
+def stop_case(params, key, solver, dt):
     """Rod position and peak jet deflection of a 20 mm step with a 20 µm jet-pipe offset (noise-free)."""
     import equinox as eqx
     import jax.numpy as jnp

@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ..params import FluidParams, HydraulicsParams, MeteringParams, ModeValveParams, SolenoidParams
-from .smooth import dead_zone, ramp, smoothstep01, ssqrt
+from .smooth import dead_zone, ramp, smoothstep01
 
 # ------------------------------------------------------------------------------------------
 # Fluid
@@ -60,26 +60,14 @@ def bulk_modulus(fl: FluidParams, p, temp):
 # Orifices
 
 
-def edge_openings(mt: MeteringParams, x_v):
-    r"""Effective openings of the edges PA, AT, PB, BT [m].
+def edge_openings_squared(mt: MeteringParams, x_v):
+    r"""Squared effective openings o² of the edges PA, AT, PB, BT [m²].
 
-    o_PA = sqrt(⟨x_v − u_PA⟩² + c_r²), o_AT = sqrt(⟨−x_v − u_AT⟩² + c_r²),
-    o_PB = sqrt(⟨−x_v − u_PB⟩² + c_r²), o_BT = sqrt(⟨x_v − u_BT⟩² + c_r²): the radial clearance
-    c_r gives the null leakage. Written edge by edge (no stacking) so that every function of the
-    model stays elementwise over any leading axes (here: the two actuators).
+    o_PA² = ⟨x_v − u_PA⟩² + c_r², o_AT² = ⟨−x_v − u_AT⟩² + c_r², o_PB² = ⟨−x_v − u_PB⟩² + c_r²,
+    o_BT² = ⟨x_v − u_BT⟩² + c_r²: the radial clearance c_r gives the null leakage. The orifice law
+    needs only the squares (`metering_flows`). Written edge by edge (no stacking) so that every
+    function of the model stays elementwise over any leading axes (here: the two actuators).
     """
-    c2 = mt.clearance**2
-    laps = mt.laps
-
-    def one(u):
-        r = ramp(u, mt.ramp_eps)
-        return jnp.sqrt(r * r + c2)
-
-    return (one(x_v - laps[..., 0]), one(-x_v - laps[..., 1]), one(-x_v - laps[..., 2]), one(x_v - laps[..., 3]))
-
-
-def _edge_openings_squared(mt: MeteringParams, x_v):
-    """Squares o² of `edge_openings` (PA, AT, PB, BT) [m²], without the square roots."""
     c2 = mt.clearance**2
     laps = mt.laps
 
@@ -118,7 +106,7 @@ def metering_flows(mt: MeteringParams, hy: HydraulicsParams, x_v, p1, p2, p_s, p
         # Share of the path's drop that falls on the metering edge (series orifices: ∝ 1/A²).
         return q, dp * s
 
-    o_pa, o_at, o_pb, o_bt = _edge_openings_squared(mt, x_v)
+    o_pa, o_at, o_pb, o_bt = edge_openings_squared(mt, x_v)
     q_pa, d_pa = edge(o_pa, p_s - p1)
     q_at, d_at = edge(o_at, p1 - p_r)
     q_pb, d_pb = edge(o_pb, p_s - p2)
