@@ -46,13 +46,13 @@ def bulk_modulus(fl: FluidParams, p, temp):
     pg = p - fl.p_atm
     e_l = fl.bulk_liquid * (1.0 - fl.bulk_temp_coeff * (temp - fl.temp_ref)) + fl.bulk_press_coeff * ramp(pg, 1e3)
     # With r = p_a / p: (p_a/p)^{1/n} = r^{1/n} and (p_a^{1/n}/n) p^{-(n+1)/n} = r^{1/n} r / (n p_a),
-    # so one power and one division by p serve numerator and denominator; with E = N / D,
-    # β_e = 1 / (1/E + D/(E_wall t)) = N / (D + N D/(E_wall t)): two divisions in all.
+    # so one power and one division by p serve numerator and denominator; with E = N / M and the
+    # wall compliance w = D/(E_wall t), β_e = 1 / (1/E + w) = N / (M + w N): two divisions in all.
     inv_n = 1.0 / fl.polytropic
     r = fl.p_atm / p
     a_rn = fl.air_fraction * jnp.exp(jnp.log(r) * inv_n)
     num = e_l * (1.0 + a_rn)
-    den = 1.0 + a_rn * e_l * r * (inv_n / fl.p_atm)
+    den = 1.0 + a_rn * e_l * r * (inv_n / fl.p_atm)  # M
     return num / (den + num * fl.wall_compliance)
 
 
