@@ -59,8 +59,9 @@ class PHMSettings:
       min(100, 2 × ``faults.onset_min_flight``): two check points per flight, and no fault starts
       before that flight, so the baseline is healthy by the campaign's design.
     - ``window``: points of the overlap techniques' recent window; default min(20, ``n_baseline`` / 2).
-    - ``confidence`` (0.95), ``overlap_threshold`` (0.10),
-      ``band_persistence`` ([3, 5]): `ehsa_jax.diagnostics.detection.DetectionConfig`.
+    - ``confidence`` (0.95), ``joint`` (true: the band covers ``confidence`` of the monitored
+      indicators together), ``overlap_threshold`` (0.10), ``band_persistence`` ([5, 5]):
+      `ehsa_jax.diagnostics.detection.DetectionConfig`.
     - ``technique``: the technique whose first detection starts the classifier and the particle
       filter: ``band``, ``error_overlap`` or ``distance_overlap`` (default ``band``).
     - ``correct``: condition correction of the indicators (default true).
@@ -70,9 +71,10 @@ class PHMSettings:
 
     n_baseline: int | None = None
     confidence: float = 0.95
+    joint: bool = True
     window: int | None = None
     overlap_threshold: float = 0.10
-    band_persistence: tuple[int, int] = (3, 5)
+    band_persistence: tuple[int, int] = (5, 5)
     technique: str = "band"
     correct: bool = True
     classifier_width: int = 10
@@ -99,6 +101,8 @@ def parse_phm(table: dict | None) -> PHMSettings:
             raise ConfigError(f"phm.features must map fault modes {list(MODES)} to indicators, got {f!r}")
         table["features"] = tuple(sorted(f.items()))
     s = PHMSettings(**table)
+    if not isinstance(s.joint, bool):
+        raise ConfigError(f"phm.joint = {s.joint!r}; allowed: true or false")
     if s.technique not in TECHNIQUES:
         raise ConfigError(f"phm.technique = {s.technique!r}; allowed: {', '.join(TECHNIQUES)}")
     if s.n_baseline is not None and (not isinstance(s.n_baseline, int) or s.n_baseline < 10):
@@ -388,7 +392,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
     chosen.update(dict(phm.features))
     monitored = list(dict.fromkeys(chosen[m] for m in MODES if m in chosen))
     log(f"selection: {chosen}; detector on {monitored}")
-    dcfg = DET.DetectionConfig(n_baseline=nb, confidence=phm.confidence, window=window,
+    dcfg = DET.DetectionConfig(n_baseline=nb, confidence=phm.confidence, joint=phm.joint, window=window,
                                overlap_threshold=phm.overlap_threshold, band_persistence=phm.band_persistence)
     detections = MON.detect_series(series, monitored, dcfg, correct=phm.correct)
     tech = DET.TECHNIQUES.index(phm.technique)

@@ -161,6 +161,36 @@ def test_band_covers_confidence_of_healthy_points(band, getkey):
     assert abs(0.10 - (1 - c)) > 4 * sd
 
 
+@pytest.mark.parametrize("joint", [True, False])
+def test_joint_band_covers_confidence_of_several_features(joint, getkey):
+    # 20000 healthy series of 3 independent features, one new point each: the joint band leaves
+    # 1 − c of the points outside; per-feature bands leave 1 − c³ (14 %), which the joint test rejects
+    m, c, nf = 20000, 0.95, 3
+    x = jax.random.normal(getkey(), (m, 101, nf))
+    cfg = DET.DetectionConfig(confidence=c, joint=joint, window=1, grid_size=8, band_persistence=(1, 1))
+    raw = jax.jit(lambda s: jax.vmap(lambda si: DET.detect(si, cfg).raw[0, 100])(s))(x)
+    rate = float(jnp.mean(raw))
+    want = 1 - c if joint else 1 - c**nf
+    sd = math.sqrt(want * (1 - want) / m)
+    assert abs(rate - want) < 4 * sd, (rate, want, sd)
+    assert abs((1 - c**nf) - (1 - c)) > 8 * sd
+
+
+def test_default_detector_meets_its_false_alarm_budget(getkey):
+    # 400 healthy actuators x 100 monitored points of 3 independent indicators (40,000 points, 10 x
+    # the paper's campaigns): the default band (joint, (5, 5)) expects 0.012 alarms there; per-feature
+    # bands with (3, 5) would raise ~ 860 (P[Bin(5, 0.143) >= 3] = 0.022 per point)
+    x = jax.random.normal(getkey(), (400, 200, 3))
+    cfg = DET.DetectionConfig()
+    res = jax.jit(lambda s: DET.detect_batch(s, cfg))(x)
+    fa = DET.count_false_alarms(res.flags[:, 0], res.valid[:, 0])
+    assert int(jnp.sum(fa.monitored)) == 400 * 100
+    assert int(jnp.sum(fa.events)) <= 2
+    old = DET.DetectionConfig(joint=False, band_persistence=(3, 5))
+    res_old = jax.jit(lambda s: DET.detect_batch(s, old))(x)
+    assert int(jnp.sum(DET.count_false_alarms(res_old.flags[:, 0], res_old.valid[:, 0]).events)) > 400
+
+
 def test_band_values():
     base = jnp.asarray(normal_quantiles(100, 3.0, 2.0))[:, None]
     bl = DET.fit_baseline(base, DET.DetectionConfig(band="gaussian"))
@@ -220,11 +250,11 @@ def test_count_false_alarms():
 
 def test_false_alarms_on_healthy_series_and_detection_of_a_trend(getkey):
     # 64 healthy actuators of 400 flights (3 features): the overlap techniques at 10 % essentially never fire;
-    # the 95 % band is left by any of 3 features with p = 1 − 0.95³ per point, and 3-of-5 persistence flags
-    # a point with P[Bin(5, p) >= 3]; the same fleet with a drift of one feature is detected
+    # per-feature 95 % bands are left by any of 3 features with p = 1 − 0.95³ per point, and 3-of-5
+    # persistence flags a point with P[Bin(5, p) >= 3]; the same fleet with a drift of one feature is detected
     B, T = 64, 400
     x = jax.random.normal(getkey(), (B, T, 3))
-    cfg = DET.DetectionConfig(window=20)
+    cfg = DET.DetectionConfig(window=20, joint=False, band_persistence=(3, 5))
     run = jax.jit(lambda s: DET.detect_batch(s, cfg))
     healthy = run(x)
     fa = DET.count_false_alarms(healthy.flags, healthy.valid, hours_per_point=5.0)

@@ -7,8 +7,12 @@ healthy actuator, against which every later point is compared.
 
 Techniques (rows of :class:`DetectionResult`, in the order of `TECHNIQUES`):
 
-1. ``"band"``: a normal band per feature covering ``confidence`` (95 %) of the baseline
-   distribution; a point is raw-flagged when any feature lies outside its band. Two bands:
+1. ``"band"``: a normal band per feature; a point is raw-flagged when any feature lies outside
+   its band. The bands together cover ``confidence`` (c = 95 %) of the baseline distribution:
+   with ``joint=True`` (default) each of the F features gets the coverage $c^{1/F}$ (Šidák), so
+   that a healthy point lies inside all of them with probability c for independent features and
+   at least c for Gaussian features of any correlation (Šidák's inequality); ``joint=False`` gives
+   each feature the coverage c and the point 1 − c^F (14 % for three features). Two bands:
    ``band="gaussian"``, the Student-t *prediction interval*
    $\hat\mu \pm t_{n-1,(1+c)/2}\, s \sqrt{1 + 1/n}$ (for Gaussian data a new healthy point falls
    inside with probability exactly c, the estimation error of μ̂ and s included); or
@@ -44,10 +48,15 @@ reference's range add nothing, rightly).
 
 **Persistence.** A raw flag becomes a detection flag when at least m of the last n raw flags are
 set (``band_persistence`` / ``overlap_persistence`` = (m, n); (k, k) is "k consecutive points",
-(1, 1) none). The default (3, 5) for the band keeps a 95 % band's healthy exceedances from flagging:
-with F independent features a healthy point leaves the band with p = 1 − c^F (0.05 for one
-feature, 0.14 for three) and is flagged with P[Bin(5, p) ≥ 3] (1.2e-3 and 2.3e-2 respectively).
-The overlap techniques already pool a window and default to (1, 1).
+(1, 1) none). The band's default (5, 5) follows from a false-alarm budget: a healthy point leaves
+the joint band with p = 1 − c = 0.05 and an alarm needs P[Bin(n, p) ≥ m] of it, 3.1e-7 per point
+for (5, 5) against 3.0e-5 for (4, 5) and 1.2e-3 for (3, 5). The paper's campaigns monitor about
+3,500 healthy points (the healthy fleet's 20 actuators × 100 points, the faulty aircraft before
+onset, their healthy siblings), so (5, 5) expects 1e-3 false alarms there and (4, 5) 0.1, for
+one more point (half a flight) of detection delay than (4, 5). The rate is a lower bound: the two check points of one flight are correlated (lag-1
+autocorrelation ≈ 0.3 for the mechanical gain on the healthy fleet), and the condition-corrected
+indicators spread ≈ 10 % wider after the baseline than within it. The overlap techniques already
+pool a window and default to (1, 1).
 
 Only points after the baseline are monitored; the overlap techniques start when their window lies
 entirely after the baseline (point ``n_baseline + window - 1``), so no baseline point is ever
@@ -74,6 +83,8 @@ class DetectionConfig(eqx.Module):
 
     - ``n_baseline``: points of the baseline [-] (the paper: 100).
     - ``confidence``: coverage c of the normal band, in (0, 1) [-] (the paper: 0.95).
+    - ``joint``: the band covers ``confidence`` of the baseline distribution of the F features
+      together (each feature's band at $c^{1/F}$, Šidák), not of each feature alone.
     - ``band``: ``"gaussian"`` (Student-t prediction interval) or ``"quantile"`` (empirical).
     - ``window``: points W of the recent window compared with the reference [-].
     - ``overlap_threshold``: raw flag when the overlap is below this, in (0, 1) [-] (the paper: 0.10).
@@ -85,12 +96,13 @@ class DetectionConfig(eqx.Module):
 
     n_baseline: int = eqx.field(static=True, default=100)
     confidence: float = eqx.field(static=True, default=0.95)
+    joint: bool = eqx.field(static=True, default=True)
     band: str = eqx.field(static=True, default="gaussian")
     window: int = eqx.field(static=True, default=20)
     overlap_threshold: float = eqx.field(static=True, default=0.10)
     overlap_method: str = eqx.field(static=True, default="kde")
     grid_size: int = eqx.field(static=True, default=128)
-    band_persistence: tuple[int, int] = eqx.field(static=True, default=(3, 5))
+    band_persistence: tuple[int, int] = eqx.field(static=True, default=(5, 5))
     overlap_persistence: tuple[int, int] = eqx.field(static=True, default=(1, 1))
     standardise: bool = eqx.field(static=True, default=True)
 
@@ -99,6 +111,8 @@ class DetectionConfig(eqx.Module):
             raise ValueError(f"n_baseline must be an int >= 3, got {self.n_baseline!r}")
         if not 0.0 < self.confidence < 1.0:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence!r}")
+        if not isinstance(self.joint, bool):
+            raise ValueError(f"joint must be a bool, got {self.joint!r}")
         if self.band not in ("gaussian", "quantile"):
             raise ValueError(f"band must be 'gaussian' or 'quantile', got {self.band!r}")
         if not (isinstance(self.window, int) and self.window >= 1):
@@ -362,7 +376,7 @@ def fit_baseline(
     x = eqx.error_if(x, ~jnp.all(jnp.isfinite(x)), "baseline points must be finite")
     mean = jnp.mean(x, axis=0)
     sd = jnp.std(x, axis=0, ddof=1)
-    c = config.confidence
+    c = config.confidence ** (1.0 / nf) if config.joint else config.confidence
     if config.band == "gaussian":
         half = student_t_quantile(0.5 * (1.0 + c), n - 1) * sd * math.sqrt(1.0 + 1.0 / n)
         lower, upper = mean - half, mean + half
