@@ -52,7 +52,7 @@ def template(quick, tmp_path_factory):
         results["t_w"][...] = step  # tells the steps apart
         st = eqx.tree_at(lambda s: s.flight, state, jnp.asarray(step, jnp.int32))
         io.save_checkpoint(ckpt, step, CMP._payload(st, fl, models, results))
-    (root / "campaign.json").write_text(json.dumps(dict(config=CMP._identity(cfg), campaign="healthy")))
+    (root / "campaign.json").write_text(json.dumps(dict(config=CMP._identity(cfg, None, nominal), campaign="healthy")))
     return root
 
 
@@ -118,6 +118,57 @@ def test_damaged_folder_is_refused_before_compiling_and_left_untouched(quick, te
         fleet.run_campaign(cfg, nominal, root, resume=True, progress=False, campaign="healthy")
     assert str(root) in str(err.value)
     assert compiled == [] and _snapshot(root) == before
+
+
+def test_an_edited_pair_is_refused_before_compiling(quick, template, tmp_path, monkeypatch):
+    # the pair enters the identity by its values: a 1 % larger coil resistance is another configuration
+    cfg, nominal = quick
+    root = tmp_path / "out"
+    shutil.copytree(template, root)
+    before = _snapshot(root)
+    compiled = []
+    monkeypatch.setattr(CMP, "_compiled", lambda *a: compiled.append(a))
+    edited = eqx.tree_at(lambda p: p.actuators.torque_motor.coil_r20, nominal,
+                         nominal.actuators.torque_motor.coil_r20 * 1.01)
+    with pytest.raises(ConfigError, match=r"belong to another configuration"):
+        fleet.run_campaign(cfg, edited, root, resume=True, progress=False, campaign="healthy")
+    assert compiled == [] and _snapshot(root) == before
+
+
+def _identities(text: str, tmp_path: Path, name: str):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    cfg, nominal = fleet.load_campaign(path)
+    return {"healthy": CMP._identity(cfg, None, nominal),
+            **{fc.name: CMP._identity(cfg, fc, nominal) for fc in cfg.faults}}
+
+
+def test_identity_holds_what_decides_each_campaign_and_nothing_else(tmp_path):
+    text = QUICK.read_text()
+    pair = (QUICK.parent / "../../configs/nominal.toml").resolve()
+    base = _identities(text.replace('pair = "../../configs/nominal.toml"', f'pair = "{pair}"'), tmp_path, "base")
+    assert len(base) >= 2  # the healthy campaign and at least one fault campaign
+    first = next(k for k in base if k != "healthy")
+    # the same pair by another path, and another checkpoint interval: the same campaigns
+    moved = tmp_path / "elsewhere" / "pair.toml"
+    moved.parent.mkdir()
+    shutil.copy(pair, moved)
+    same = _identities(text.replace('pair = "../../configs/nominal.toml"', f'pair = "{moved}"')
+                       .replace("checkpoint_every = 2", "checkpoint_every = 4"), tmp_path, "same")
+    assert same == base
+    # one more fault campaign appended: the healthy fleet and the earlier campaigns are unchanged
+    extra = text + '\n[[faults.campaign]]\nname = "extra"\nmodes = ["demagnetization"]\nmax_flights = 4\n'
+    more = _identities(extra.replace('pair = "../../configs/nominal.toml"', f'pair = "{pair}"'), tmp_path, "more")
+    assert more["healthy"] == base["healthy"] and more[first] == base[first] and "extra" in more
+    # a different seed changes every campaign; a different pair value every campaign too
+    seeded = _identities(text.replace("seed = 7", "seed = 8").replace('pair = "../../configs/nominal.toml"',
+                                                                       f'pair = "{pair}"'), tmp_path, "seeded")
+    assert all(seeded[k] != base[k] for k in base)
+    edited = moved.read_text().replace("coil_r20 = 200.0", "coil_r20 = 202.0")
+    assert edited != moved.read_text()
+    moved.write_text(edited)
+    changed = _identities(text.replace('pair = "../../configs/nominal.toml"', f'pair = "{moved}"'), tmp_path, "changed")
+    assert all(changed[k] != base[k] for k in base)
 
 
 def test_cli_reports_a_damaged_folder_in_one_line(template, tmp_path, capsys, monkeypatch):

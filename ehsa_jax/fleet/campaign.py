@@ -91,7 +91,11 @@ drawn from their own key (``fold_in(seed key, FAULT_KEY + campaign index)``), so
 campaign's numbers do not depend on the fault campaigns: the same seed gives the same dataset. The
 state, the fleet, the fault models and the results so far are checkpointed (orbax, `ehsa_jax.io`)
 every ``checkpoint_every`` flights (a multiple of ``chunk``) and after the last chunk; the newest
-``checkpoint_keep`` are kept. A resumed run checks ``campaign.json`` and restores the newest intact
+``checkpoint_keep`` are kept. ``campaign.json`` holds what decides the campaign's flights
+(`_identity`: the configuration without the checkpoint settings and, for the healthy campaign,
+without the fault campaigns; the pair and the tolerance bands by value), so a finished healthy
+fleet is reused when a fault campaign is added, and an edited pair file is refused. A resumed run
+checks ``campaign.json`` and restores the newest intact
 checkpoint before compiling anything (`ehsa_jax.io.restore_latest_intact`; a damaged step is named
 and skipped, `ehsa_jax.io.CheckpointError` when none is intact), then restarts at that chunk
 boundary with the same chunk shapes, so its dataset is bit-identical to an uninterrupted run's.
@@ -767,7 +771,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     faulty = np.zeros((cfg.aircraft,), bool)
     if fc is not None:  # the aircraft that carry a fault: the campaign ends when all have failed
         faulty = np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
-    identity = _identity(cfg, fc)
+    identity = _identity(cfg, fc, nominal)
     cfg = dataclasses.replace(cfg, chunk=cfg.chunk_of(fc))
     stop = cap if stop_after is None else min(stop_after, cap)
     if stop % cfg.chunk:
@@ -938,12 +942,40 @@ def _compiled(fn, fleet, models, state):
     return _COMPILED[k]
 
 
-def _identity(cfg: CampaignConfig, fc: FaultCampaign | None = None) -> str:
-    """What must match for a resume: the configuration, chunking included (not checkpoint_every or
-    checkpoint_keep), and which campaign."""
+def _pair_digest(nominal: PairParams) -> str:
+    """SHA-256 of the nominal pair's parameter values (dtype, shape and bytes of every leaf)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(nominal):
+        a = np.asarray(leaf)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _identity(cfg: CampaignConfig, fc: FaultCampaign | None = None, nominal: PairParams | None = None) -> str:
+    """What must match for a resume: everything that decides this campaign's flights, and nothing else.
+
+    The configuration (chunking included; not ``checkpoint_every`` or ``checkpoint_keep``); the
+    pair and the tolerance bands by content (a digest of the nominal parameters, the bands), not by
+    the paths that name them, so that an edited pair file is refused and a moved one resumes. The
+    healthy campaign leaves out the ``[faults]`` tables and the fault campaigns (it flies none), so
+    adding or changing a fault campaign keeps a finished healthy fleet; a fault campaign keeps the
+    ``[faults]`` tables, its own entry and its index in the list (its fault models are drawn from
+    ``fold_in(key(seed), FAULT_KEY + index)``, `fault_models`), not the other campaigns' entries.
+    """
     src = json.loads(cfg.source) if cfg.source else {}
-    src.get("campaign", {}).pop("checkpoint_every", None)
-    src.get("campaign", {}).pop("checkpoint_keep", None)
+    camp = src.get("campaign", {})
+    for k in ("checkpoint_every", "checkpoint_keep", "pair", "tolerances"):
+        camp.pop(k, None)
+    faults = src.pop("faults", {})
+    index = None
+    if fc is not None:
+        src["faults"] = {k: v for k, v in faults.items() if k != "campaign"}
+        index = cfg.faults.index(fc)
     d = dict(source=src, aircraft=cfg.aircraft, flights=cfg.flights, seed=cfg.seed, chunk=cfg.chunk,
-             dtype=cfg.dtype, warmup_s=cfg.warmup_s, campaign=None if fc is None else fc.identity())
-    return json.dumps(d, sort_keys=True)
+             dtype=cfg.dtype, warmup_s=cfg.warmup_s, spreads=[dataclasses.astuple(b) for b in cfg.spreads],
+             pair=None if nominal is None else _pair_digest(nominal),
+             campaign=None if fc is None else dict(fc.identity(), index=index))
+    return json.dumps(d, sort_keys=True, default=str)
