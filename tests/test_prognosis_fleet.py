@@ -209,3 +209,12 @@ def test_noise_estimate(trajs):
     assert FL._noise_std(trajs) == pytest.approx(SIGMA, rel=0.1)
     big = [tr._replace(y=tr.y + 0.02 * np.random.default_rng(4).standard_normal(tr.y.size)) for tr in trajs]
     assert FL._noise_std(big) == pytest.approx(math.hypot(SIGMA, 0.02), rel=0.1)
+
+
+def test_parameter_spread_of_an_uninvertible_rls_information_is_zero():
+    # row 0: a regular information matrix, spread σ_y C^{1/2} with C = R^{-1}; row 1 holds a NaN
+    # (a diverged RLS step) and row 2 is singular: both get no spread (the RLS estimate alone)
+    info = np.array([[[4.0, 1.0], [1.0, 2.0]], [[np.nan, 1.0], [1.0, 1.0]], [[1.0, 1.0], [1.0, 1.0]]])
+    out = FL._sqrt_cov(info, 0.5, 2, 1.0)
+    np.testing.assert_allclose(out[0] @ out[0].T, 0.25 * np.linalg.inv(info[0]), rtol=1e-12)
+    assert np.all(out[1] == 0.0) and np.all(out[2] == 0.0)

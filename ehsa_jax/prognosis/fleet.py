@@ -607,7 +607,8 @@ def _predict_rows(model, key, states, thetas, chol, hazard, dt: float, n_steps: 
 
 
 def _sqrt_cov(info: np.ndarray, sigma_y: float, p: int, scale: float) -> np.ndarray:
-    """κ σ_y R^{-1/2} restricted to the trend's p parameters, per row (eigen-decomposition, clipped >= 0)."""
+    """κ σ_y R^{-1/2} restricted to the trend's p parameters, per row (eigen-decomposition, clipped >= 0);
+    zero (the RLS estimate alone) for a row whose information matrix cannot be inverted."""
     out = np.zeros((info.shape[0], p, p))
     for k, a in enumerate(info):
         a = 0.5 * (a + a.T)
@@ -616,7 +617,12 @@ def _sqrt_cov(info: np.ndarray, sigma_y: float, p: int, scale: float) -> np.ndar
         except np.linalg.LinAlgError:
             continue
         cov = 0.5 * (cov + cov.T)
-        lam, vec = np.linalg.eigh(cov)
+        if not np.all(np.isfinite(cov)):  # an information matrix too ill-conditioned to invert
+            continue
+        try:
+            lam, vec = np.linalg.eigh(cov)
+        except np.linalg.LinAlgError:
+            continue
         if not np.all(np.isfinite(lam)):
             continue
         out[k] = scale * sigma_y * vec * np.sqrt(np.maximum(lam, 0.0))[None, :]
