@@ -135,6 +135,22 @@ def test_an_edited_pair_is_refused_before_compiling(quick, template, tmp_path, m
     assert compiled == [] and _snapshot(root) == before
 
 
+def test_a_folder_of_the_previous_identity_format_still_resumes(quick, template, tmp_path, capsys):
+    cfg, nominal = quick
+    root = tmp_path / "out"
+    shutil.copytree(template, root)
+    (root / "campaign.json").write_text(json.dumps(dict(config=CMP._legacy_identity(cfg), campaign="healthy")))
+    _garble_step(root, 4)  # restore step 2 and stop there at once (nothing compiled or written)
+    res = fleet.run_campaign(cfg, nominal, root, resume=True, progress=False, campaign="healthy", stop_after=2)
+    assert res.timings["resumed_from"] == 2 and int(res.state.flight) == 2
+    # and an old folder of another seed is still refused
+    src = cfg.source.replace(f'"seed": {cfg.seed}', f'"seed": {cfg.seed + 1}')
+    other = dataclasses.replace(cfg, seed=cfg.seed + 1, source=src)
+    (root / "campaign.json").write_text(json.dumps(dict(config=CMP._legacy_identity(other), campaign="healthy")))
+    with pytest.raises(ConfigError, match=r"belong to another configuration"):
+        fleet.run_campaign(cfg, nominal, root, resume=True, progress=False, campaign="healthy", stop_after=2)
+
+
 def _identities(text: str, tmp_path: Path, name: str):
     path = tmp_path / f"{name}.toml"
     path.write_text(text)

@@ -802,7 +802,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     if ckpt is not None and resume and io.all_steps(ckpt):
         # Everything that can be wrong with the folder is found here, before compiling.
         saved = _read_meta(meta)
-        if saved["config"] != identity:
+        if saved["config"] not in (identity, _legacy_identity(cfg, fc)):
             raise ConfigError(f"{ckpt}: the checkpoints belong to another configuration; cannot resume")
         like = _payload(state, fleet, models, None)
 
@@ -940,6 +940,19 @@ def _compiled(fn, fleet, models, state):
         # Several processes: none runs it (its collectives) before every one has compiled it.
         DIST.barrier("chunk function compiled")
     return _COMPILED[k]
+
+
+def _legacy_identity(cfg: CampaignConfig, fc: FaultCampaign | None = None) -> str:
+    """The identity that folders written before `_identity` held the pair and the tolerance bands
+    carry: the whole configuration file as parsed (the pair and tolerance paths, every fault
+    campaign) without the checkpoint settings. Such a folder still resumes when it matches; its
+    pair file was not recorded, so an edit of that file is not caught for it."""
+    src = json.loads(cfg.source) if cfg.source else {}
+    src.get("campaign", {}).pop("checkpoint_every", None)
+    src.get("campaign", {}).pop("checkpoint_keep", None)
+    d = dict(source=src, aircraft=cfg.aircraft, flights=cfg.flights, seed=cfg.seed, chunk=cfg.chunk,
+             dtype=cfg.dtype, warmup_s=cfg.warmup_s, campaign=None if fc is None else fc.identity())
+    return json.dumps(d, sort_keys=True)
 
 
 def _pair_digest(nominal: PairParams) -> str:
