@@ -221,6 +221,7 @@ def _classify(series, detections, tech: int, nb: int, phm: PHMSettings, key) -> 
 def _prognose(series, detections, mode_idx: int, feature: str, tech: int, nb: int, phm: PHMSettings, key,
               config: dict | None = None):
     from .diagnostics import monitor as MON
+    from .faults.models import CLASSES
     from .prognosis import fleet as PF
 
     trajs = []
@@ -238,9 +239,11 @@ def _prognose(series, detections, mode_idx: int, feature: str, tech: int, nb: in
         t, inv = np.unique(s.t_fh, return_inverse=True)
         y = np.bincount(inv, weights=h) / np.bincount(inv)
         k = int(d.first[tech])
+        size = np.bincount(inv, weights=s.truth.size_pct[:, mode_idx]) / np.bincount(inv)
         trajs.append(PF.Trajectory(unit=s.unit, t_fh=t.astype(float), y=sign * y.astype(float),
                                    t_detect_fh=float(s.t_fh[k]) if k >= 0 else float("nan"),
-                                   t_eol_fh=float(s.truth.t_eol_fh), t_onset_fh=float(s.truth.t_onset_fh)))
+                                   t_eol_fh=float(s.truth.t_eol_fh), t_onset_fh=float(s.truth.t_onset_fh),
+                                   size_pct=size, fail_size_pct=100.0 * CLASSES[MODES[mode_idx]].failure_fraction))
     if len(trajs) < 2:
         return None, trajs, sign
     return PF.prognose_case(trajs, key, PF.PrognosisConfig(**(config or {}))), trajs, sign

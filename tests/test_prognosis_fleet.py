@@ -218,3 +218,22 @@ def test_parameter_spread_of_an_uninvertible_rls_information_is_zero():
     out = FL._sqrt_cov(info, 0.5, 2, 1.0)
     np.testing.assert_allclose(out[0] @ out[0].T, 0.25 * np.linalg.inv(info[0]), rtol=1e-12)
     assert np.all(out[1] == 0.0) and np.all(out[2] == 0.0)
+
+
+def test_failure_feature_of_a_failure_by_a_jump_follows_the_feature_size_relation():
+    # a staircase fault (a jump of 8 % every 20 flights) whose feature is 0.04 f per % of critical;
+    # the life ends by a jump from 40 % past the failure size of 100 %: the feature at failure is
+    # 4.0 f (the extrapolation's standard error ≈ 0.03 f for this noise), the last points read 1.6 f
+    rng = np.random.default_rng(3)
+    t = np.arange(120) * 5.0
+    size = np.minimum(8.0 * (np.arange(t.size) // 20), 40.0)
+    y = 0.04 * size + rng.normal(0.0, 0.05, t.size)
+    tr = FL.Trajectory(unit=1, t_fh=t, y=y, t_detect_fh=50.0, t_eol_fh=600.0, t_onset_fh=0.0, size_pct=size,
+                       fail_size_pct=100.0)
+    assert FL.failure_feature(tr) == pytest.approx(4.0, abs=0.1)
+    assert FL.failure_feature(tr._replace(size_pct=None)) == pytest.approx(1.6, abs=0.1)
+    # a fault observed up to its failure size is read at t_EoL, as without sizes
+    near = tr._replace(fail_size_pct=42.0)
+    assert FL.failure_feature(near) == FL.failure_feature(tr._replace(size_pct=None))
+    with pytest.raises(ValueError, match=r"size_pct must be finite with the shape of t_fh"):
+        FL.hazard_zone([tr, tr._replace(size_pct=size[:-1])])

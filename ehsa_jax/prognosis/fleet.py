@@ -93,6 +93,9 @@ class Trajectory(NamedTuple):
     - ``t_eol_fh``: true end of life (failure) [FH]; training data for the others, and the score.
     - ``t_onset_fh``: true fault onset [FH] (NaN if unknown); used only when the trajectory trains
       the others and was never detected.
+    - ``size_pct``: ``(N,)`` true fault size at each point [% of critical], and ``fail_size_pct``
+      the size at which failure is declared [% of critical] (optional, truth: read only when the
+      trajectory trains the others, by :func:`failure_feature`).
     """
 
     unit: int
@@ -101,6 +104,8 @@ class Trajectory(NamedTuple):
     t_detect_fh: float
     t_eol_fh: float
     t_onset_fh: float
+    size_pct: Optional[np.ndarray] = None
+    fail_size_pct: float = float("nan")
 
 
 def _field(default, doc):
@@ -244,6 +249,10 @@ def _check_trajectory(tr: Trajectory, i: int, *, as_training: bool) -> None:
     bad = np.flatnonzero(~np.isfinite(y))
     if bad.size:
         raise ValueError(f"{name}: y must be finite, got y[{bad[0]}] = {y[bad[0]]}")
+    if tr.size_pct is not None:
+        sz = np.asarray(tr.size_pct, float)
+        if sz.shape != t.shape or not np.all(np.isfinite(sz)):
+            raise ValueError(f"{name}: size_pct must be finite with the shape of t_fh {t.shape}, got {sz.shape}")
     td = float(tr.t_detect_fh)
     if not (math.isnan(td) or math.isfinite(td)):
         raise ValueError(f"{name}: t_detect_fh must be finite or NaN (never detected), got {td}")
@@ -327,17 +336,35 @@ def _has_offset(tree) -> bool:
 # ============================================================================================
 
 
-def failure_feature(tr: Trajectory, window: int = 10) -> float:
-    r"""The feature at failure of one run-to-failure trajectory [f]: a least-squares parabola through
-    the ``window`` points nearest to $t_{EoL}$, evaluated at $t_{EoL}$.
+def failure_feature(tr: Trajectory, window: int = 10, jump_pct: float = 5.0) -> float:
+    r"""The feature at failure of one run-to-failure trajectory [f]: the feature at the failure
+    size (the paper §11.4), read at $t_{EoL}$ or, for a failure by a jump, along the feature-size
+    relation.
 
-    Its standard deviation at the window's end is about 0.8 σ_y for 10 points; a line instead
-    would be biased by the curvature of a growing fault (by about 1 % of the level, 2 σ_y, on the
-    exponential synthetic fleet of tests/test_prognosis_fleet.py). Fewer than 4 points: a line.
+    - **At t_EoL** (default): a least-squares parabola through the ``window`` points nearest to
+      $t_{EoL}$, evaluated at $t_{EoL}$. Its standard deviation at the window's end is about
+      0.8 σ_y for 10 points; a line instead would be biased by the curvature of a growing fault
+      (by about 1 % of the level, 2 σ_y, on the exponential synthetic fleet of
+      tests/test_prognosis_fleet.py). Fewer than 4 points: a line.
+    - **Along the size** when the trajectory carries its true sizes and its last observed size
+      falls short of the failure size by more than ``jump_pct`` [% of critical]: the fault
+      crossed the criterion in one step after its last point (a jet pipe bent by one gust goes
+      from 40 % to past 100 % of critical within a flight), so the last points are not the
+      feature at failure. Then the least-squares line of the feature against the true size
+      over the faulty points (size > 0), evaluated at the failure size; a line because the
+      extrapolation is long and the signature of such a fault is linear in its size (the null
+      bias in the jet-pipe offset, docs/model.md §3.3).
     """
     t = np.asarray(tr.t_fh, float)
     y = np.asarray(tr.y, float)
     te = float(tr.t_eol_fh)
+    fail = float(tr.fail_size_pct)
+    if tr.size_pct is not None and math.isfinite(fail):
+        size = np.asarray(tr.size_pct, float)
+        faulty = size > 0
+        if fail - float(np.max(size)) > jump_pct and faulty.sum() >= 3 and np.ptp(size[faulty]) > 0:
+            b, a = np.polyfit(size[faulty], y[faulty], 1)
+            return float(a + b * fail)
     idx = np.sort(np.argsort(np.abs(t - te), kind="stable")[: min(window, t.size)])
     tt, yy = t[idx] - te, y[idx]
     if np.ptp(tt) == 0:
@@ -350,8 +377,9 @@ def hazard_zone(train: Sequence[Trajectory], config: PrognosisConfig = Prognosis
     r"""The hazard zone of a fault case from its training trajectories (paper §11.4).
 
     The paper defines the failure threshold as the 50th percentile of the distribution of the
-    feature at the failure size. Here that distribution is the set of features at failure
-    $y_j(t_{EoL,j})$ of the training trajectories (:func:`failure_feature`), and the zone is
+    feature at the failure size. Here that distribution is the set of features at failure of the
+    training trajectories (:func:`failure_feature`: $y_j(t_{EoL,j})$, or along the feature-size
+    relation for a failure by a jump), and the zone is
     $[q_{50} - h, q_{50} + h]$ with $h = (q_{hi} - q_{lo}) / 2$ (``hazard_quantiles``, the
     quartiles by default): a uniform threshold whose median is the 50th percentile and whose
     width is the unit-to-unit spread of the failure level (a hard threshold when all units fail
