@@ -772,6 +772,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     if fc is not None:  # the aircraft that carry a fault: the campaign ends when all have failed
         faulty = np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
     identity = _identity(cfg, fc, nominal)
+    legacy = _legacy_identity(cfg, fc)  # before the chunk of the fault campaign replaces cfg.chunk
     cfg = dataclasses.replace(cfg, chunk=cfg.chunk_of(fc))
     stop = cap if stop_after is None else min(stop_after, cap)
     if stop % cfg.chunk:
@@ -802,7 +803,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     if ckpt is not None and resume and io.all_steps(ckpt):
         # Everything that can be wrong with the folder is found here, before compiling.
         saved = _read_meta(meta)
-        if saved["config"] not in (identity, _legacy_identity(cfg, fc)):
+        if saved["config"] not in (identity, legacy):
             raise ConfigError(f"{ckpt}: the checkpoints belong to another configuration; cannot resume")
         like = _payload(state, fleet, models, None)
 
