@@ -156,27 +156,46 @@ def _n_baseline(cfg, phm: PHMSettings) -> int:
     return int(max(10, min(100, 2 * onset)))
 
 
+FA_GROUPS: tuple[str, ...] = ("healthy_fleet", "before_onset", "siblings")
+"""Where healthy points come from: the healthy campaign's actuators, every faulty actuator before
+its onset, and the healthy actuator of a faulty aircraft after that aircraft's onset (it shares the
+surface, the fluid and, for the LVDT difference, the faulty partner's rod)."""
+
+
 def _false_alarms(series, detections, technique_names) -> dict:
-    """Alarms on healthy points: the healthy fleet and every faulty actuator before its onset."""
-    events = np.zeros(len(technique_names), int)
-    hours = 0.0
+    """Alarms on healthy points (`FA_GROUPS`): in total, per technique and per group [1/1000 FH]."""
+    events = np.zeros((len(FA_GROUPS), len(technique_names)), int)
+    hours = np.zeros(len(FA_GROUPS))
     for s, d in zip(series, detections):
         healthy = ~np.any(s.truth.size_pct > 0, axis=1)
         if s.truth.mode >= 0:  # up to the onset only
             healthy &= np.cumsum(~healthy) == 0
+            g = 1
         elif s.campaign.endswith(":sibling"):  # before the onset its flights are the healthy campaign's
             healthy &= s.t_fh >= s.truth.t_onset_fh
+            g = 2
+        else:
+            g = 0
         for j in range(len(technique_names)):
             f = d.flags[j] & d.valid[j] & healthy
             prev = np.concatenate([[False], f[:-1]])
-            events[j] += int(np.sum(f & ~prev))
+            events[g, j] += int(np.sum(f & ~prev))
         mon = d.valid[0] & healthy
         # every flight's air time once: two check points per flight
         flights = np.unique(s.flight[mon])
-        hours += float(sum(s.air_h[np.searchsorted(s.flight, k)] for k in flights))
-    per = {name: (1000.0 * events[j] / hours if hours > 0 else float("nan")) for j, name in enumerate(technique_names)}
-    return dict(total=float(sum(per.values())), per_technique=per, events={n: int(e) for n, e in zip(technique_names, events)},
-                monitored_fh=hours)
+        hours[g] += float(sum(s.air_h[np.searchsorted(s.flight, k)] for k in flights))
+
+    def rate(e, h):
+        return 1000.0 * e / h if h > 0 else float("nan")
+
+    total_h = float(hours.sum())
+    per = {name: rate(events[:, j].sum(), total_h) for j, name in enumerate(technique_names)}
+    groups = {grp: dict(events={n: int(e) for n, e in zip(technique_names, events[g])}, monitored_fh=float(hours[g]),
+                        per_1000fh=rate(events[g].sum(), hours[g]))
+              for g, grp in enumerate(FA_GROUPS)}
+    return dict(total=float(sum(per.values())), per_technique=per,
+                events={n: int(e) for n, e in zip(technique_names, events.sum(axis=0))}, monitored_fh=total_h,
+                groups=groups)
 
 
 def _case_detection(series, detections, mode_idx: int, tech: int) -> dict:
@@ -497,6 +516,16 @@ def _fmt(v, spec=".1f"):
     return "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
 
 
+def _fa_groups(fa: dict) -> str:
+    """`` (healthy fleet x over h FH; ...)`` from the per-group false alarms, empty without them."""
+    groups = fa.get("groups")
+    if not groups:
+        return ""
+    parts = [f"{g.replace('_', ' ')} {_fmt(v['per_1000fh'], '.2f')} over {_fmt(v['monitored_fh'], '.0f')} FH"
+             for g, v in groups.items()]
+    return " (" + "; ".join(parts) + ")"
+
+
 def results_markdown(r: dict) -> str:
     """The results table (paper Table of §11) as Markdown, with the target and whether it is met."""
     lines = [f"# Results — {r['config']} (config {r['config_hash']}, seed {r['seed']})", "",
@@ -517,7 +546,7 @@ def results_markdown(r: dict) -> str:
     fa = r["false_alarms_per_1000fh"]
     lines += ["", f"False alarms per 1000 FH (target 0 on the healthy fleet): total {_fmt(fa['total'], '.2f')}; " +
               ", ".join(f"{k} {_fmt(v, '.2f')}" for k, v in fa["per_technique"].items()) +
-              f" over {_fmt(fa['monitored_fh'], '.0f')} healthy FH.",
+              f" over {_fmt(fa['monitored_fh'], '.0f')} healthy FH{_fa_groups(fa)}.",
               "", f"Classification accuracy (leave one aircraft out): {_fmt(r['classification_accuracy'], '.3f')} "
               f"(target ≥ {r['classification_target']}).", ""]
     if r.get("confusion_matrix"):

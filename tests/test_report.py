@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from ehsa_jax import report as R
@@ -61,3 +62,39 @@ def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
     again = R.run("quick", tmp_path, progress=False, figures=False)
     assert again["cases"]["crack"]["detection_size_pct"] == res["cases"]["crack"]["detection_size_pct"]
     assert again["timings"]["campaigns_wall_s"] < res["timings"]["campaigns_wall_s"]
+
+
+def _fa_series(campaign, mode, onset_point, flags):
+    """A series of 10 points (two per 5-h flight) and its band flags; sizes > 0 from ``onset_point``."""
+    from types import SimpleNamespace
+
+    n = 10
+    size = np.zeros((n, 4))
+    if onset_point is not None and mode >= 0:
+        size[onset_point:, mode] = 1.0
+    t = np.repeat(np.arange(n // 2) * 5.0, 2)
+    onset = t[onset_point] if onset_point is not None else float("nan")
+    s = SimpleNamespace(campaign=campaign, t_fh=t, flight=np.repeat(np.arange(n // 2), 2), air_h=np.full(n, 5.0),
+                        truth=SimpleNamespace(size_pct=size, mode=mode, t_onset_fh=onset))
+    f = np.zeros((3, n), bool)
+    f[0, flags] = True
+    return s, SimpleNamespace(flags=f, valid=np.ones((3, n), bool))
+
+
+def test_false_alarms_are_counted_on_healthy_points_per_group():
+    # healthy fleet: 2 alarm events (points 1-2 and 6) over 25 FH; a faulty actuator: an alarm before
+    # its onset (point 2) and one after (point 8, a detection, not counted) over its 2 pre-onset
+    # flights; a sibling: an alarm before its aircraft's onset (point 1, its flights are the healthy
+    # campaign's) and one after (point 9) over the 3 flights from onset
+    rows = [_fa_series("healthy", -1, None, [1, 2, 6]), _fa_series("crack", 0, 4, [2, 8]),
+            _fa_series("crack:sibling", -1, 4, [1, 9])]
+    rows[2][0].truth.t_onset_fh = 10.0
+    fa = R._false_alarms([r[0] for r in rows], [r[1] for r in rows], ("band", "error_overlap", "distance_overlap"))
+    g = fa["groups"]
+    assert g["healthy_fleet"]["events"]["band"] == 2 and g["healthy_fleet"]["monitored_fh"] == 25.0
+    assert g["before_onset"]["events"]["band"] == 1 and g["before_onset"]["monitored_fh"] == 10.0
+    assert g["siblings"]["events"]["band"] == 1 and g["siblings"]["monitored_fh"] == 15.0
+    assert fa["events"]["band"] == 4 and fa["monitored_fh"] == 50.0
+    assert fa["per_technique"]["band"] == pytest.approx(1000.0 * 4 / 50.0)
+    assert g["healthy_fleet"]["per_1000fh"] == pytest.approx(80.0) and fa["per_technique"]["error_overlap"] == 0.0
+    assert "healthy fleet 80.00 over 25 FH" in R._fa_groups(fa)
