@@ -53,10 +53,10 @@ the joint band with p = 1 − c = 0.05 and an alarm needs P[Bin(n, p) ≥ m] of 
 for (5, 5) against 3.0e-5 for (4, 5) and 1.2e-3 for (3, 5). The paper's campaigns monitor about
 3,500 healthy points (the healthy fleet's 20 actuators × 100 points, the faulty aircraft before
 onset, their healthy siblings), so (5, 5) expects 1e-3 false alarms there and (4, 5) 0.1, for
-one more point (half a flight) of detection delay than (4, 5). The rate is a lower bound: the two check points of one flight are correlated (lag-1
-autocorrelation ≈ 0.3 for the mechanical gain on the healthy fleet), and the condition-corrected
-indicators spread ≈ 10 % wider after the baseline than within it. The overlap techniques already
-pool a window and default to (1, 1).
+one more point (half a flight) of detection delay than (4, 5). The rate is a lower bound: the two
+check points of one flight are correlated (lag-1 autocorrelation ≈ 0.3 for the mechanical gain on
+the healthy fleet), and the condition-corrected indicators spread ≈ 10 % wider after the baseline
+than within it. The overlap techniques already pool a window and default to (1, 1).
 
 Only points after the baseline are monitored; the overlap techniques start when their window lies
 entirely after the baseline (point ``n_baseline + window - 1``), so no baseline point is ever

@@ -141,6 +141,7 @@ campaign (3 aircraft × 30 flights of the paper, 2 CPU devices): 91.7 s against 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -958,8 +959,6 @@ def _legacy_identity(cfg: CampaignConfig, fc: FaultCampaign | None = None) -> st
 
 def _pair_digest(nominal: PairParams) -> str:
     """SHA-256 of the nominal pair's parameter values (dtype, shape and bytes of every leaf)."""
-    import hashlib
-
     h = hashlib.sha256()
     for leaf in jax.tree.leaves(nominal):
         a = np.asarray(leaf)
