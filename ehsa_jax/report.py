@@ -255,10 +255,9 @@ def _prognose(series, detections, mode_idx: int, feature: str, tech: int, nb: in
         if not np.isfinite(s.truth.t_eol_fh):
             continue
         # one point per flight: the two lanes' check points averaged
-        t, inv = np.unique(s.t_fh, return_inverse=True)
-        y = np.bincount(inv, weights=h) / np.bincount(inv)
+        t, y = _per_flight(s, h)
+        _, size = _per_flight(s, s.truth.size_pct[:, mode_idx])
         k = int(d.first[tech])
-        size = np.bincount(inv, weights=s.truth.size_pct[:, mode_idx]) / np.bincount(inv)
         trajs.append(PF.Trajectory(unit=s.unit, t_fh=t.astype(float), y=sign * y.astype(float),
                                    t_detect_fh=float(s.t_fh[k]) if k >= 0 else float("nan"),
                                    t_eol_fh=float(s.truth.t_eol_fh), t_onset_fh=float(s.truth.t_onset_fh),
