@@ -284,3 +284,122 @@ def power_trend(t, theta):
 def linear_trend(t, theta):
     r"""$g(t; v) = v\, t$ (θ = [v], v in [f/h]): with Gaussian noise the model is linear-Gaussian."""
     return theta[0] * t
+
+
+# JumpDiffusionDegradation's scalar parameters and what each allows (always finite)
+_JUMP_RULES = (
+    ("x0_mean", "any"),
+    ("x0_std", ">= 0"),
+    ("drift", "any"),
+    ("sigma_x", ">= 0"),
+    ("rate_mean", ">= 0"),
+    ("log_size_mean", "any"),
+    ("log_size_std", ">= 0"),
+    ("sigma_y", "> 0"),
+    ("sigma_y_rel", ">= 0"),
+)
+
+
+class JumpDiffusionDegradation(AbstractDegradationModel):
+    r"""Fault indicator that grows by random jumps on a slow drift: a compound-Poisson process.
+
+    For faults that grow by discrete events (a jet pipe bent a little further by each gust above
+    its deformation threshold, docs/model.md §3.3) a smooth trend cannot forecast the next event;
+    this model describes the growth as what it is. Over a step dt [h]:
+
+    $x_{k+1} = x_k + \mu\, dt + \sigma_x \sqrt{dt}\, e_0 + J\, \mathbb 1[\Phi(e_1) < 1 - e^{-\lambda\, dt}]$,
+    $J = \exp(m + s\, e_2)$,
+
+    with $e \sim \mathcal N(0, I_3)$: at most one jump per step (the step is taken short against
+    1/λ; the error, the probability of two jumps in one step, is about $(\lambda dt)^2 / 2$), jumps
+    of lognormal size (always in the direction of the fault), a drift μ and a diffusion σ_x for
+    the growth between jumps. The measurement is $y = x + \sigma(x)\, v$ with a noise that grows
+    with the indicator, $\sigma(x) = \sigma_y + \rho\, |x|$ (a condition-dependent gain multiplies
+    the indicator, so its scatter scales with it), $v \sim$ ``measurement_noise``.
+
+    **State** $z = [x, \lambda, m, s]$: the indicator [f], the jump rate λ [1/h] and the log-size
+    mean m and std s [log f], the last three constant in time (a particle's own parameters; the
+    filter or the caller sets them). Prior: $x_0 \sim \mathcal N(\mu_{x0}, s_{x0}^2)$; λ, m, s at
+    ``rate_mean``, ``log_size_mean``, ``log_size_std``.
+
+    **Fields:** ``x0_mean``, ``x0_std`` [f]; ``drift`` μ [f/h]; ``sigma_x`` [f/√h]; ``rate_mean``
+    [1/h]; ``log_size_mean`` [log f]; ``log_size_std`` [-]; ``sigma_y`` [f]; ``sigma_y_rel`` ρ [-];
+    ``process_noise`` (standard normal: the jump draws map it through Φ) and ``measurement_noise``.
+    Concrete values are validated at construction (``ValueError`` naming the field), traced ones
+    by :meth:`check_params`.
+    """
+
+    x0_mean: Float[Array, ""]
+    x0_std: Float[Array, ""]
+    drift: Float[Array, ""]
+    sigma_x: Float[Array, ""]
+    rate_mean: Float[Array, ""]
+    log_size_mean: Float[Array, ""]
+    log_size_std: Float[Array, ""]
+    sigma_y: Float[Array, ""]
+    sigma_y_rel: Float[Array, ""]
+    process_noise: AbstractNoise
+    measurement_noise: AbstractNoise
+
+    def __init__(self, *, x0_mean, x0_std, drift, sigma_x, rate_mean, log_size_mean, log_size_std, sigma_y,
+                 sigma_y_rel=0.0, measurement_noise: AbstractNoise | None = None, dtype=None):
+        dtype = default_float() if dtype is None else dtype
+        for name, value in (("x0_mean", x0_mean), ("x0_std", x0_std), ("drift", drift), ("sigma_x", sigma_x),
+                            ("rate_mean", rate_mean), ("log_size_mean", log_size_mean),
+                            ("log_size_std", log_size_std), ("sigma_y", sigma_y), ("sigma_y_rel", sigma_y_rel)):
+            setattr(self, name, _arr(value, dtype))
+        self.process_noise = GaussianNoise()
+        self.measurement_noise = GaussianNoise() if measurement_noise is None else measurement_noise
+        for name, rule in _JUMP_RULES:
+            value = getattr(self, name)
+            if _is_concrete(value) and not np.all(_param_ok(np, np.asarray(value), rule)):
+                raise ValueError(
+                    f"JumpDiffusionDegradation: {name} must be {_allowed(rule)}, got {np.asarray(value).tolist()}"
+                )
+
+    def check_params(self) -> "JumpDiffusionDegradation":
+        """The model with ``eqx.error_if`` checks of every parameter (for traced values)."""
+        checked = {}
+        for name, rule in _JUMP_RULES:
+            a = getattr(self, name)
+            bad = ~jnp.all(_param_ok(jnp, a, rule))
+            checked[name] = eqx.error_if(a, bad, f"JumpDiffusionDegradation: {name} must be {_allowed(rule)}")
+        model = eqx.tree_at(lambda m: [getattr(m, k) for k in checked], self, list(checked.values()))
+        return eqx.tree_at(lambda m: m.measurement_noise, model, self.measurement_noise.check_params())
+
+    @property
+    def state_dim(self) -> int:
+        return 4
+
+    @property
+    def noise_dim(self) -> int:
+        return 3
+
+    @property
+    def dtype(self):
+        return self.x0_mean.dtype
+
+    def sample_initial(self, key, n, dtype=None):
+        dtype = self.dtype if dtype is None else dtype
+        x = self.x0_mean.astype(dtype) + self.x0_std.astype(dtype) * jax.random.normal(key, (1, n), dtype)
+        par = jnp.stack([self.rate_mean, self.log_size_mean, self.log_size_std]).astype(dtype)
+        return jnp.concatenate([x, jnp.broadcast_to(par[:, None], (3, n))])
+
+    def jump_probability(self, rate, dt):
+        r"""P(a jump within dt) = $1 - e^{-\lambda\, dt}$ [-]."""
+        return -jnp.expm1(-rate * dt)
+
+    def transition(self, z, eps, t, dt):
+        x, rate, m, s = z[0], z[1], z[2], z[3]
+        jump = jax.scipy.special.ndtr(eps[1]) < self.jump_probability(rate, dt)
+        size = jnp.exp(m + s * eps[2])
+        x_new = x + self.drift * dt + self.sigma_x * jnp.sqrt(dt) * eps[0] + jnp.where(jump, size, 0.0)
+        return z.at[0].set(x_new)
+
+    def noise_scale(self, x):
+        r"""$\sigma(x) = \sigma_y + \rho\, |x|$ [f]."""
+        return self.sigma_y + self.sigma_y_rel * jnp.abs(x)
+
+    def log_likelihood(self, y, z, t):
+        sd = self.noise_scale(z[0])
+        return self.measurement_noise.log_prob((y - z[0]) / sd) - jnp.log(sd)
