@@ -448,6 +448,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
             detected=c["detected"], detection_size_pct_by_technique=per_tech,
             ph_fh=agg.get("ph_fh", float("nan")), ra_mean=agg.get("ra_mean", float("nan")),
             cra=agg.get("cra", float("nan")), prognosis=prog_json, units=c["units"], direction=sign,
+            degradation=sorted({u.metrics.get("family", "trend") for u in pr.units}) if pr is not None else [],
             prognosis_error=error)
         cases[mode]["targets"] = _check_targets(mode, cases[mode])
         prog_results[mode] = (pr, trajs)
@@ -542,6 +543,9 @@ def results_markdown(r: dict) -> str:
         lines.append(f"| {mode} | {c['feature']} [{c['feature_unit']}] | {c['detected']} | "
                      f"{cell('detection_size_pct', '.1f')} | {_fmt(c['detection_delay_fh'], '.0f')} | "
                      f"{cell('ph_fh', '.0f')} | {cell('ra_mean', '.3f')} | {cell('cra', '.3f')} |")
+    models = [f"{mode}: {', '.join(c.get('degradation') or ['none'])}" for mode, c in r["cases"].items()]
+    lines += ["", "Degradation model (trend: symbolic regression + RLS; jump: compound Poisson, "
+              "docs/design.md): " + "; ".join(models) + "."]
     fa = r["false_alarms_per_1000fh"]
     lines += ["", f"False alarms per 1000 FH (target 0 on the healthy fleet): total {_fmt(fa['total'], '.2f')}; " +
               ", ".join(f"{k} {_fmt(v, '.2f')}" for k, v in fa["per_technique"].items()) +

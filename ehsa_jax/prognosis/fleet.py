@@ -59,7 +59,8 @@ from jaxtyping import PRNGKeyArray
 
 from .. import degradation as DG
 from .. import metrics as MT
-from .models import ExpressionDegradation
+from . import jumps as JP
+from .models import ExpressionDegradation, JumpDiffusionDegradation
 from .noise import default_float
 from .particle_filter import SIRParticleFilter
 from .resampling import get_resampler
@@ -108,6 +109,9 @@ class Trajectory(NamedTuple):
     fail_size_pct: float = float("nan")
 
 
+DEGRADATION_FAMILIES = ("auto", "trend", "jump")
+
+
 def _field(default, doc):
     # doc: the field's meaning, kept beside the default for the reader
     return eqx.field(static=True, default=default)
@@ -141,6 +145,12 @@ class PrognosisConfig(eqx.Module):
     ``cra_weights`` ["linear"], ``point`` ["mean"].
 
     ``min_train`` [2]: fewest training trajectories per predicted unit.
+
+    Degradation family: ``degradation`` ["auto"]: "trend" (the symbolic-regression trend, steps
+    2 and 4–6 of the module docstring), "jump" (the compound-Poisson model, :func:`_prognose_jumps`)
+    or "auto": "jump" when the training trajectories' jumps carry at least ``jump_share`` [0.5]
+    of their rise. A jump is an increment above ``jump_sigma`` [6] times its noise and above
+    ``jump_min_frac`` [0.1] of the feature at failure (:mod:`ehsa_jax.prognosis.jumps`).
     """
 
     n_particles: int = _field(500, "particles")
@@ -172,6 +182,10 @@ class PrognosisConfig(eqx.Module):
     cra_weights: str = _field("linear", "CRA weights")
     point: str = _field("mean", "point prediction")
     min_train: int = _field(2, "fewest training trajectories")
+    degradation: str = _field("auto", "degradation family: auto, trend or jump")
+    jump_sigma: float = _field(6.0, "a jump exceeds this many noise sigmas")
+    jump_min_frac: float = _field(0.1, "a jump exceeds this fraction of the feature at failure")
+    jump_share: float = _field(0.5, "auto: jumps carry at least this share of the rise")
 
     def __check_init__(self):
         def need(name, ok, rule):
@@ -212,6 +226,10 @@ class PrognosisConfig(eqx.Module):
         need("at_lambda", self.at_lambda in MT.AT_LAMBDA, f"one of {MT.AT_LAMBDA}")
         need("cra_weights", self.cra_weights in ("uniform", "linear"), "'uniform' or 'linear'")
         need("point", self.point in ("mean", "median"), "'mean' or 'median'")
+        need("degradation", self.degradation in DEGRADATION_FAMILIES, f"one of {DEGRADATION_FAMILIES}")
+        need("jump_sigma", fin(self.jump_sigma) and self.jump_sigma > 0.0, "finite and > 0")
+        need("jump_min_frac", fin(self.jump_min_frac) and self.jump_min_frac >= 0.0, "finite and >= 0")
+        need("jump_share", fin(self.jump_share) and 0.0 <= self.jump_share <= 1.0, "in [0, 1]")
         try:
             get_resampler(self.resampling)
         except Exception as exc:
@@ -430,8 +448,9 @@ class _Structure(NamedTuple):
     n_candidates: int  # distinct structures compared
 
 
-def _sr_fronts(train: Sequence[Trajectory], key, config: PrognosisConfig) -> list:
-    """Symbolic regression of each training trajectory's y(τ) alone (key ``fold_in(key, j)``)."""
+def _sr_fronts(train: Sequence[Trajectory], key, config: PrognosisConfig, fold: bool = True) -> list:
+    """Symbolic regression of each training trajectory's y(τ) alone (key ``fold_in(key, j)``; ``key``
+    itself for ``fold=False``, one trajectory whose key the caller folded)."""
     out = []
     for j, tr in enumerate(train):
         if not _can_train(tr):
@@ -441,7 +460,7 @@ def _sr_fronts(train: Sequence[Trajectory], key, config: PrognosisConfig) -> lis
         if tau.size > config.sr_max_points:  # the subsample keeps both ends
             idx = np.round(np.linspace(0, tau.size - 1, config.sr_max_points)).astype(int)
             tau, y = tau[idx], y[idx]
-        out.append(DG.symbolic_regression(jax.random.fold_in(key, j), tau, y, max_size=config.sr_max_size,
+        out.append(DG.symbolic_regression(jax.random.fold_in(key, j) if fold else key, tau, y, max_size=config.sr_max_size,
                                           max_core_size=config.sr_max_core_size, n_restarts=config.sr_n_restarts,
                                           n_iter=config.sr_n_iter))
     return out
@@ -634,6 +653,23 @@ def _predict_rows(model, key, states, thetas, chol, hazard, dt: float, n_steps: 
     return jax.vmap(one)(ks, states, thetas, chol)
 
 
+@eqx.filter_jit
+def _predict_rows_jump(model, key, states, thetas, shape_a, rate_b, hazard, dt: float, n_steps: int):
+    """RUL distribution at every row: each particle's jump rate drawn from Gamma(a_k, b_k) (own draw per row)."""
+
+    def one(k, st, th, a, b):
+        k_rate, k_rul = jax.random.split(jax.random.fold_in(key, k))
+        n = st.particles.shape[1]
+        rate = jax.random.gamma(k_rate, a, (n,), th.dtype) / b
+        par = jnp.concatenate([rate[None], jnp.broadcast_to(th[1:, None], (th.shape[0] - 1, n))])
+        st = st._replace(particles=st.particles.at[1:].set(par))
+        r = predict_rul(model, k_rul, st, hazard, dt=dt, n_steps=n_steps)
+        return r.samples, r.weights, r.mean, r.median, r.lower, r.upper, r.censored
+
+    ks = jnp.arange(thetas.shape[0])
+    return jax.vmap(one)(ks, states, thetas, shape_a, rate_b)
+
+
 def _sqrt_cov(info: np.ndarray, sigma_y: float, p: int, scale: float) -> np.ndarray:
     """κ σ_y R^{-1/2} restricted to the trend's p parameters, per row (eigen-decomposition, clipped >= 0);
     zero (the RLS estimate alone) for a row whose information matrix cannot be inverted."""
@@ -696,6 +732,11 @@ def prognose_unit(
 ) -> UnitPrognosis:
     r"""The prognosis of one detected unit from training trajectories of other aircraft (module docstring, steps 1–7).
 
+    The degradation family (``config.degradation``, :func:`degradation_family`) is chosen from
+    the training trajectories: the symbolic-regression trend, or for a fault that grows by
+    jumps the compound-Poisson model (:func:`_prognose_jumps`). ``fronts``: the training
+    trajectories' symbolic regressions, computed here when the trend family needs them.
+
     Only ``unit.t_fh``, ``unit.y`` and ``unit.t_detect_fh`` enter the predictions (its points up to
     each prediction time); ``unit.t_eol_fh`` enters the true RUL and the metrics only, and
     ``unit.t_onset_fh`` is never read.
@@ -718,18 +759,15 @@ def prognose_unit(
     dtype = default_float()
     k_sr, k_sel, k_pf, k_pred = jax.random.split(key, 4)
 
-    # training side: model, hazard zone, noise, horizon
-    if fronts is None:
-        fronts = _sr_fronts(train, k_sr, config)
-    st = _select_structure(fronts, train, k_sel, config.sr_n_iter, config.sr_n_restarts)
+    # training side: hazard zone, family, horizon
     zone = hazard_zone(train, config)
-    sigma_y = config.measurement_noise if config.measurement_noise is not None else _noise_std(train)
-    sigma_y = max(sigma_y, 1e-12)
+    family, jstats = degradation_family(train, zone, config)
     spacing = float(np.median(np.concatenate([np.diff(np.asarray(tr.t_fh, float)) for tr in train])))
     dt = float(config.pred_dt) if config.pred_dt is not None else spacing / config.pred_substeps
     life = max(float(tr.t_eol_fh) - _reference_time(tr) for tr in train)
     n_steps = int(math.ceil(config.horizon_factor * life / dt))
-    n_steps = min(config.max_pred_steps, 64 * int(math.ceil(n_steps / 64)))
+    # a power of two: the jitted kernels compile once per shape, and units differ in their horizons
+    n_steps = min(config.max_pred_steps, 2 ** int(math.ceil(math.log2(max(n_steps, 64)))))
 
     # the unit's own points from detection on (prediction rows)
     t_u = np.asarray(unit.t_fh, float)
@@ -737,10 +775,82 @@ def prognose_unit(
     rows = np.flatnonzero(t_u >= t_det)
     if rows.size == 0:
         raise ValueError(f"prognose_unit: unit {unit.unit} has no point at or after its detection t_detect_fh = {t_det}")
-    tau = t_u[rows] - t_det
-    yk = y_u[rows]
+    tau, yk = _padded_rows(t_u[rows] - t_det, y_u[rows], spacing)
+    hz = HazardZone(zone.lower, zone.upper, dtype=dtype)
 
-    # online tuning
+    if family == "jump":
+        out = _prognose_jumps(jstats, tau, yk, zone, hz, k_pf, k_pred, dt, n_steps, config)
+    else:
+        if fronts is None:
+            fronts = _sr_fronts(train, k_sr, config)
+        out = _prognose_trend(train, fronts, tau, yk, hz, spacing, k_sel, k_pf, k_pred, dt, n_steps, config)
+    n_rows = rows.size
+    expression, sigma_y, theta, x_mean, pred = out
+    theta, x_mean = theta[:n_rows], np.asarray(x_mean, float)[:n_rows]
+    samples, weights, mean, median, lower, upper, censored = (a[:n_rows] for a in pred)
+    yk = yk[:n_rows]
+
+    # score: rows before the true end of life
+    t_eol = float(unit.t_eol_fh)
+    times = t_u[rows]
+    keep = times < t_eol if math.isfinite(t_eol) else np.ones(times.shape, bool)
+    sel = lambda a: a[keep]
+    times_k = sel(times)
+    metrics = _unit_metrics(times_k, sel(samples), sel(weights), t_eol, t_det, config) if keep.any() and math.isfinite(t_eol) else {}
+    metrics["family"] = family
+    return UnitPrognosis(
+        unit=int(unit.unit), t_detect=t_det, t_eol=t_eol, expression=expression,
+        hazard=(float(zone.lower), float(zone.upper)), sigma_y=float(sigma_y),
+        times=times_k, y=sel(yk), x_mean=sel(np.asarray(x_mean, float)),
+        rul_mean=sel(mean), rul_median=sel(median), rul_lower=sel(lower), rul_upper=sel(upper),
+        rul_true=t_eol - times_k, censored=sel(censored), samples=sel(samples), weights=sel(weights),
+        theta=sel(theta), metrics=metrics,
+    )
+
+
+def _padded_rows(tau: np.ndarray, y: np.ndarray, spacing: float, block: int = 64):
+    """The rows padded to a multiple of ``block`` (the jitted kernels then compile once per block
+    count, not once per unit): times continued at ``spacing`` [FH], the last value repeated.
+
+    Every kernel runs forward in time (the RLS, the filter, the per-row prediction draws from
+    ``fold_in(key, row)``), so the padded rows, which the caller drops, change nothing before
+    them; they repeat the last value so that every kernel sees finite input."""
+    k = tau.size
+    pad = block * int(math.ceil(k / block)) - k
+    if pad == 0:
+        return tau, y
+    return (np.concatenate([tau, tau[-1] + spacing * np.arange(1, pad + 1)]),
+            np.concatenate([y, np.full(pad, y[-1])]))
+
+
+def degradation_family(train: Sequence[Trajectory], zone: HazardZone, config: PrognosisConfig = PrognosisConfig()):
+    r"""The degradation family for these training trajectories, ``("trend" | "jump", stats)``.
+
+    ``stats`` is the :class:`~ehsa_jax.prognosis.jumps.JumpStatistics` of the training lives
+    (aligned on their reference instants, to their ends of life; the noise model from their whole
+    series), computed for "auto" and "jump" (``None`` for "trend"); "auto" picks "jump" when the
+    jumps carry at least ``config.jump_share`` of the rise.
+    """
+    if config.degradation == "trend":
+        return "trend", None
+    fail = 0.5 * (float(zone.lower) + float(zone.upper))
+    noise = JP.noise_model([(tr.t_fh, tr.y) for tr in train])
+    aligned = [_aligned(tr) for tr in train]
+    gaps = [float(tr.t_eol_fh) - _reference_time(tr) - (float(tau[-1]) if tau.size else 0.0)
+            for tr, (tau, _) in zip(train, aligned)]
+    stats = JP.jump_statistics(aligned, fail, noise=noise, jump_sigma=config.jump_sigma,
+                               jump_min_frac=config.jump_min_frac, eol_gap=gaps)
+    if config.degradation == "jump" or stats.jump_share >= config.jump_share:
+        return "jump", stats
+    return "trend", stats
+
+
+def _prognose_trend(train, fronts, tau, yk, hz, spacing, k_sel, k_pf, k_pred, dt, n_steps, config):
+    """Steps 2 and 4–6 of the module docstring: SR trend, RLS, filter, prediction at every row."""
+    dtype = default_float()
+    st = _select_structure(fronts, train, k_sel, config.sr_n_iter, config.sr_n_restarts)
+    sigma_y = config.measurement_noise if config.measurement_noise is not None else _noise_std(train)
+    sigma_y = max(sigma_y, 1e-12)
     offset = not _has_offset(st.tree)
     g = TreeTrend(st.tree, st.t_scale, offset=False)
     f = TreeTrend(st.tree, st.t_scale, offset=offset)
@@ -763,46 +873,57 @@ def prognose_unit(
     theta = _usable_thetas(g, tau, np.asarray(theta, float), th0)
     chol = _sqrt_cov(np.asarray(info, float), sigma_y, p, config.param_scale)
 
-    # filtering from detection
     sigma_x = config.process_noise * sigma_y / math.sqrt(spacing)
     model = ExpressionDegradation(g, x0_mean=float(yk[0]), x0_std=sigma_y, theta_mean=th_sr, theta_std=0.0,
                                   sigma_x=sigma_x, sigma_theta=0.0, sigma_y=sigma_y, param_walk=False, dtype=dtype)
     pf = SIRParticleFilter(model, config.n_particles, resampling=config.resampling, ess_threshold=config.ess_threshold)
     th_tr = jnp.asarray(theta[:, :p], dtype)
     states, x_mean = _filter_scan(pf, k_pf, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype), th_tr)
-
-    # prediction at every row
-    hz = HazardZone(zone.lower, zone.upper, dtype=dtype)
-    samples, weights, mean, median, lower, upper, censored = (
-        np.asarray(a, float) for a in _predict_rows(model, k_pred, states, th_tr, jnp.asarray(chol, dtype), hz, dt, n_steps)
-    )
-
-    # score: rows before the true end of life
-    t_eol = float(unit.t_eol_fh)
-    times = t_u[rows]
-    keep = times < t_eol if math.isfinite(t_eol) else np.ones(times.shape, bool)
-    sel = lambda a: a[keep]
-    times_k = sel(times)
-    metrics = _unit_metrics(times_k, sel(samples), sel(weights), t_eol, t_det, config) if keep.any() and math.isfinite(t_eol) else {}
-    return UnitPrognosis(
-        unit=int(unit.unit), t_detect=t_det, t_eol=t_eol,
-        expression=DG.tree_to_string(st.tree, th_sr, t_name=f"(t/{st.t_scale:.6g})"),
-        hazard=(float(zone.lower), float(zone.upper)), sigma_y=float(sigma_y),
-        times=times_k, y=sel(yk), x_mean=sel(np.asarray(x_mean, float)),
-        rul_mean=sel(mean), rul_median=sel(median), rul_lower=sel(lower), rul_upper=sel(upper),
-        rul_true=t_eol - times_k, censored=sel(censored), samples=sel(samples), weights=sel(weights),
-        theta=sel(theta), metrics=metrics,
-    )
+    pred = tuple(np.asarray(a, float)
+                 for a in _predict_rows(model, k_pred, states, th_tr, jnp.asarray(chol, dtype), hz, dt, n_steps))
+    expression = DG.tree_to_string(st.tree, th_sr, t_name=f"(t/{st.t_scale:.6g})")
+    return expression, sigma_y, theta, x_mean, pred
 
 
-def _unit_metrics(times, samples, weights, t_eol, t_det, config: PrognosisConfig) -> dict:
+def _prognose_jumps(stats: JP.JumpStatistics, tau, yk, zone: HazardZone, hz, k_pf, k_pred, dt, n_steps,
+                    config: PrognosisConfig):
+    r"""The compound-Poisson prognosis of one unit (:class:`~ehsa_jax.prognosis.models.JumpDiffusionDegradation`).
+
+    The training lives give the drift, the diffusion, the noise model, the jump rate's Gamma
+    prior and the jump sizes (:func:`~ehsa_jax.prognosis.jumps.jump_statistics`); the unit's own
+    jumps up to each point update the rate's posterior $(a_k, b_k)$ and the size pool
+    (:func:`~ehsa_jax.prognosis.jumps.unit_jump_parameters`). The filter tracks x with every
+    particle at the posterior-mean rate $a_k / b_k$; the prediction at point k draws each
+    particle's own rate $\lambda^{(i)} \sim \Gamma(a_k, b_k)$ (the rate's uncertainty, as the RLS
+    covariance is the trend's) and propagates the jump-diffusion to the hazard zone.
+    The rows of ``theta`` are $[a_k/b_k, m_k, s_k]$.
+    """
     dtype = default_float()
-    tj = jnp.asarray(times, dtype)
-    sj = jnp.asarray(samples, dtype)
-    wj = jnp.asarray(weights, dtype)
-    te = jnp.asarray(t_eol, dtype)
+    fail = 0.5 * (float(zone.lower) + float(zone.upper))
+    a, b, m, s = JP.unit_jump_parameters(stats, tau, yk, fail, jump_sigma=config.jump_sigma,
+                                         jump_min_frac=config.jump_min_frac)
+    theta = np.stack([a / b, m, s], axis=1)
+    model = JumpDiffusionDegradation(
+        x0_mean=float(yk[0]), x0_std=stats.sigma_y + stats.sigma_y_rel * abs(float(yk[0])), drift=stats.drift,
+        sigma_x=stats.sigma_x, rate_mean=float(theta[0, 0]), log_size_mean=float(m[0]), log_size_std=float(s[0]),
+        sigma_y=stats.sigma_y, sigma_y_rel=stats.sigma_y_rel, dtype=dtype)
+    pf = SIRParticleFilter(model, config.n_particles, resampling=config.resampling, ess_threshold=config.ess_threshold)
+    th = jnp.asarray(theta, dtype)
+    states, x_mean = _filter_scan(pf, k_pf, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype), th)
+    pred = tuple(np.asarray(v, float) for v in _predict_rows_jump(
+        model, k_pred, states, th, jnp.asarray(a, dtype), jnp.asarray(b, dtype), hz, dt, n_steps))
+    rate = stats.n_jumps / max(stats.exposure_fh, 1e-300)
+    expression = (f"jump diffusion: {stats.n_jumps} jumps in {stats.exposure_fh:.0f} FH "
+                  f"(rate {1000.0 * rate:.3g} per 1000 FH), size lognormal(m={m[0]:.3g}, s={s[0]:.3g}), "
+                  f"drift {stats.drift:.3g}/FH, noise {stats.sigma_y:.3g} + {stats.sigma_y_rel:.3g}|x|")
+    return expression, stats.sigma_y, theta, x_mean, pred
+
+
+@eqx.filter_jit
+def _metrics_kernel(tj, sj, wj, te, td, config: PrognosisConfig):
+    # one compiled function per row count instead of one per metric's every operation
     m = MT.prognostic_metrics(tj, sj, wj, te, lambdas=tuple(config.lambdas), alpha_ph=config.ph_alpha,
-                              alpha_lambda=config.alpha, beta=config.beta, t_ref=jnp.asarray(t_det, dtype),
+                              alpha_lambda=config.alpha, beta=config.beta, t_ref=td,
                               point=config.point, at_lambda=config.at_lambda)
     wn = wj / jnp.sum(wj, axis=1, keepdims=True)
     if config.point == "mean":
@@ -810,6 +931,13 @@ def _unit_metrics(times, samples, weights, t_eol, t_det, config: PrognosisConfig
     else:
         pred = jax.vmap(lambda s, w: MT.weighted_quantile(s, w, 0.5))(sj, wj)
     cra = MT.cumulative_relative_accuracy(tj, pred, te, 1.0, weights=config.cra_weights)
+    return m, cra
+
+
+def _unit_metrics(times, samples, weights, t_eol, t_det, config: PrognosisConfig) -> dict:
+    dtype = default_float()
+    m, cra = _metrics_kernel(jnp.asarray(times, dtype), jnp.asarray(samples, dtype), jnp.asarray(weights, dtype),
+                             jnp.asarray(t_eol, dtype), jnp.asarray(t_det, dtype), config)
     ph = m.ph if config.ph_variant == "from_then_on" else m.ph_first
     return {
         "ph_fh": float(ph),
@@ -853,9 +981,18 @@ def prognose_case(
     for i, tr in enumerate(trajs):
         _check_trajectory(tr, i, as_training=True)
     k_sr, k_units = jax.random.split(key)
-    # each trainable trajectory's own symbolic regression, shared by every fold it trains
+    # each trainable trajectory's own symbolic regression, shared by every fold it trains; only
+    # computed when a fold's degradation family is the trend
     trainable = [j for j, tr in enumerate(trajs) if _can_train(tr)]
-    fronts = dict(zip(trainable, _sr_fronts([trajs[j] for j in trainable], k_sr, config)))
+    fronts: dict = {}
+
+    def fronts_of(js):
+        todo = [j for j in js if j not in fronts]
+        if todo:  # key fold_in(k_sr, position among the trainable), as one batch of them would draw
+            for j in todo:
+                pos = trainable.index(j)
+                fronts[j] = _sr_fronts([trajs[j]], jax.random.fold_in(k_sr, pos), config, fold=False)[0]
+        return [fronts[j] for j in js]
     units, skipped = [], []
     for i, tr in enumerate(trajs):
         if not math.isfinite(float(tr.t_detect_fh)):
@@ -866,12 +1003,15 @@ def prognose_case(
             continue
         others = [j for j in trainable if j != i]
         if len(others) < max(2, config.min_train):
-            untrained = sorted(int(trajs[j].unit) for j in range(len(trajs)) if j != i and j not in fronts)
+            untrained = sorted(int(trajs[j].unit) for j in range(len(trajs)) if j != i and j not in trainable)
             skipped.append((int(tr.unit), f"{len(others)} trainable other trajectories (units {untrained} have "
                                           f"fewer than 3 points between detection, else onset, and end of life)"))
             continue
-        units.append(prognose_unit(tr, [trajs[j] for j in others], jax.random.fold_in(k_units, i), config,
-                                   fronts=[fronts[j] for j in others]))
+        train = [trajs[j] for j in others]
+        zone = hazard_zone(train, config)
+        family, _ = degradation_family(train, zone, config)
+        units.append(prognose_unit(tr, train, jax.random.fold_in(k_units, i), config,
+                                   fronts=fronts_of(others) if family == "trend" else None))
     return CaseResult(units=units, skipped=skipped, aggregate=_aggregate(units, config), variants=config.variants())
 
 
