@@ -57,8 +57,13 @@ def run(args) -> int:
         runs = {res["seed"]: res}
     else:
         runs = {}
+        import jax
+
         for s in seeds:
             runs[s] = R.run(path, out / f"seed_{s}", progress=not args.no_progress, seed=s, figures=not args.no_figures)
+            # every compiled function holds mapped code pages; a process that runs several seeds
+            # would otherwise approach the kernel's limit on memory maps (LLVM then fails to compile)
+            jax.clear_caches()
         rep = out / "report"
         rep.mkdir(parents=True, exist_ok=True)
         summary = R.seeds_summary(runs)
