@@ -232,8 +232,50 @@ def test_failure_feature_of_a_failure_by_a_jump_follows_the_feature_size_relatio
                        fail_size_pct=100.0)
     assert FL.failure_feature(tr) == pytest.approx(4.0, abs=0.1)
     assert FL.failure_feature(tr._replace(size_pct=None)) == pytest.approx(1.6, abs=0.1)
-    # a fault observed up to its failure size is read at t_EoL, as without sizes
+    # a fault observed up to its failure size is read along the size, at the failure size
     near = tr._replace(fail_size_pct=42.0)
-    assert FL.failure_feature(near) == FL.failure_feature(tr._replace(size_pct=None))
+    assert FL.failure_feature(near) == pytest.approx(0.04 * 42.0, abs=0.05)
     with pytest.raises(ValueError, match=r"size_pct must be finite with the shape of t_fh"):
         FL.hazard_zone([tr, tr._replace(size_pct=size[:-1])])
+
+
+def test_padded_rows_keep_the_last_valid_filter_state():
+    """Rows past the unit's last point (padding to a block of rows) leave the filter state as it was,
+    even where the trend is not defined there (NaN parameters)."""
+    from ehsa_jax.prognosis.models import ExpressionDegradation, linear_trend
+    from ehsa_jax.prognosis.particle_filter import SIRParticleFilter
+
+    model = ExpressionDegradation(linear_trend, x0_mean=0.0, x0_std=0.1, theta_mean=[0.01], theta_std=0.0, sigma_x=0.01,
+                                  sigma_theta=0.0, sigma_y=0.1, param_walk=False, dtype=jnp.float64)
+    pf = SIRParticleFilter(model, 64)
+    tau, y = FL._padded_rows(np.arange(10.0) * 5.0, 0.05 * np.arange(10.0), 5.0, block=16)
+    assert tau.shape == (16,) and np.all(np.diff(tau) == 5.0) and np.all(y[10:] == y[9])
+    th = np.full((16, 1), 0.01)
+    th[10:] = np.nan
+    states, x_mean = FL._filter_scan(pf, jax.random.key(0), jnp.asarray(tau), jnp.asarray(y), jnp.asarray(th), jnp.asarray(10))
+    p = np.asarray(states.particles)
+    assert np.all(np.isfinite(p))
+    np.testing.assert_array_equal(p[10:], np.broadcast_to(p[9], p[10:].shape))
+    ref, _ = FL._filter_scan(pf, jax.random.key(0), jnp.asarray(tau[:10]), jnp.asarray(y[:10]), jnp.asarray(th[:10]),
+                             jnp.asarray(10))
+    np.testing.assert_allclose(p[:10], np.asarray(ref.particles), rtol=0, atol=1e-12)
+
+
+def test_failure_feature_along_the_size_beats_the_end_of_life_read():
+    """A fault whose feature is a parabola in its size, observed to its failure size with a noise of
+    σ = 1: read along the size (every point of the upper half of the sizes) the feature at failure
+    is unbiased and several times tighter than read from the last 10 points at t_EoL."""
+    rng = np.random.default_rng(4)
+    t = np.arange(200) * 10.0
+    size = 100.0 * (t / t[-1]) ** 1.5
+    truth = 0.5 * 100.0 + 2e-3 * 100.0**2
+    err_size, err_end = [], []
+    for _ in range(200):
+        y = 0.5 * size + 2e-3 * size**2 + rng.normal(0.0, 1.0, t.size)
+        tr = FL.Trajectory(unit=1, t_fh=t, y=y, t_detect_fh=100.0, t_eol_fh=float(t[-1]), t_onset_fh=0.0,
+                           size_pct=size, fail_size_pct=100.0)
+        err_size.append(FL.failure_feature(tr) - truth)
+        err_end.append(FL.failure_feature(tr._replace(size_pct=None)) - truth)
+    err_size, err_end = np.array(err_size), np.array(err_end)
+    assert abs(err_size.mean()) < 3 * err_size.std() / np.sqrt(err_size.size)
+    assert err_size.std() < 0.5 * err_end.std()

@@ -356,22 +356,28 @@ def _has_offset(tree) -> bool:
 
 def failure_feature(tr: Trajectory, window: int = 10, jump_pct: float = 5.0) -> float:
     r"""The feature at failure of one run-to-failure trajectory [f]: the feature at the failure
-    size (the paper §11.4), read at $t_{EoL}$ or, for a failure by a jump, along the feature-size
-    relation.
+    size (the paper §11.4), read along the feature-size relation when the trajectory carries its
+    true sizes, else at $t_{EoL}$.
 
-    - **At t_EoL** (default): a least-squares parabola through the ``window`` points nearest to
-      $t_{EoL}$, evaluated at $t_{EoL}$. Its standard deviation at the window's end is about
-      0.8 σ_y for 10 points; a line instead would be biased by the curvature of a growing fault
-      (by about 1 % of the level, 2 σ_y, on the exponential synthetic fleet of
-      tests/test_prognosis_fleet.py). Fewer than 4 points: a line.
-    - **Along the size** when the trajectory carries its true sizes and its last observed size
-      falls short of the failure size by more than ``jump_pct`` [% of critical]: the fault
-      crossed the criterion in one step after its last point (a jet pipe bent by one gust goes
-      from 40 % to past 100 % of critical within a flight), so the last points are not the
-      feature at failure. Then the least-squares line of the feature against the true size
-      over the faulty points (size > 0), evaluated at the failure size; a line because the
+    - **Along the size** (a trajectory with ``size_pct`` and ``fail_size_pct``): the
+      least-squares parabola of the feature against the true size over the upper half of the
+      observed sizes (size ≥ half the largest; at least 6 points), evaluated at the failure
+      size. It uses every late point, not only the last few, and reads the feature where the
+      definition reads it, at the size: on the paper's seed the three lives of a case then give
+      failure features within ±0.8 µm of each other for the backlash (±7 µm read at t_EoL, the
+      scatter of 10 points of a 6 µm noise), ±0.05 % for the demagnetization (±0.7 %) and
+      ±0.05 % for the crack (±0.14 %).
+    - **Along the size, past a jump**: when the last observed size falls short of the failure
+      size by more than ``jump_pct`` [% of critical] the fault crossed the criterion in one step
+      after its last point (a jet pipe bent by one gust goes from 40 % to past 100 % of critical
+      within a flight). Then the least-squares *line* over the faulty points (size > 0): the
       extrapolation is long and the signature of such a fault is linear in its size (the null
       bias in the jet-pipe offset, docs/model.md §3.3).
+    - **At t_EoL** (no sizes, or too few points): a least-squares parabola through the
+      ``window`` points nearest to $t_{EoL}$, evaluated at $t_{EoL}$. Its standard deviation at
+      the window's end is about 0.8 σ_y for 10 points; a line instead would be biased by the
+      curvature of a growing fault (by about 1 % of the level, 2 σ_y, on the exponential
+      synthetic fleet of tests/test_prognosis_fleet.py). Fewer than 4 points: a line.
     """
     t = np.asarray(tr.t_fh, float)
     y = np.asarray(tr.y, float)
@@ -380,9 +386,15 @@ def failure_feature(tr: Trajectory, window: int = 10, jump_pct: float = 5.0) -> 
     if tr.size_pct is not None and math.isfinite(fail):
         size = np.asarray(tr.size_pct, float)
         faulty = size > 0
-        if fail - float(np.max(size)) > jump_pct and faulty.sum() >= 3 and np.ptp(size[faulty]) > 0:
-            b, a = np.polyfit(size[faulty], y[faulty], 1)
-            return float(a + b * fail)
+        top = float(np.max(size))
+        if fail - top > jump_pct:
+            if faulty.sum() >= 3 and np.ptp(size[faulty]) > 0:
+                b, a = np.polyfit(size[faulty], y[faulty], 1)
+                return float(a + b * fail)
+        else:
+            upper = faulty & (size >= 0.5 * top)
+            if upper.sum() >= 6 and np.ptp(size[upper]) > 0:
+                return float(np.polyval(np.polyfit(size[upper], y[upper], 2), fail))
     idx = np.sort(np.argsort(np.abs(t - te), kind="stable")[: min(window, t.size)])
     tt, yy = t[idx] - te, y[idx]
     if np.ptp(tt) == 0:
@@ -617,22 +629,31 @@ def _rls_scan(rls: DG.WindowedRLS, taus, ys):
 
 
 @eqx.filter_jit
-def _filter_scan(pf: SIRParticleFilter, key, taus, ys, thetas):
-    """SIR filter over the points, the trend parameters of the particles set to the RLS θ_k before step k."""
+def _filter_scan(pf: SIRParticleFilter, key, taus, ys, thetas, n_valid):
+    """SIR filter over the points, the trend parameters of the particles set to the RLS θ_k before
+    step k; rows from ``n_valid`` on (padding, :func:`_padded_rows`) keep the last valid state."""
     p = thetas.shape[1]
     k_init, key = jax.random.split(key)
     state = pf.init(k_init, jnp.zeros((), taus.dtype), dtype=taus.dtype)
 
     def body(s, inp):
         k, t, y, th = inp
-        s = s._replace(particles=s.particles.at[1:].set(jnp.broadcast_to(th[:, None], (p, s.particles.shape[1]))))
-        s, _ = pf.step(jax.random.fold_in(key, k), s, t, y)
+        s1 = s._replace(particles=s.particles.at[1:].set(jnp.broadcast_to(th[:, None], (p, s.particles.shape[1]))))
+        s1, _ = pf.step(jax.random.fold_in(key, k), s1, t, y)
+        s = jax.tree.map(lambda new, old: jnp.where(k < n_valid, new, old), s1, s)
         w = jnp.exp(s.log_weights)
         return s, (s, jnp.sum(w * s.particles[0]))
 
     ks = jnp.arange(taus.shape[0])
     _, (states, x_mean) = jax.lax.scan(body, state, (ks, taus, ys, thetas))
     return states, x_mean
+
+
+def _hold_last(a: np.ndarray, n_valid: int) -> np.ndarray:
+    """``a`` with its rows from ``n_valid`` on replaced by row ``n_valid - 1`` (padding rows predict as the last one)."""
+    a = np.array(a, copy=True)
+    a[n_valid:] = a[n_valid - 1]
+    return a
 
 
 @eqx.filter_jit
@@ -779,11 +800,11 @@ def prognose_unit(
     hz = HazardZone(zone.lower, zone.upper, dtype=dtype)
 
     if family == "jump":
-        out = _prognose_jumps(jstats, tau, yk, zone, hz, k_pf, k_pred, dt, n_steps, config)
+        out = _prognose_jumps(jstats, tau, yk, rows.size, zone, hz, k_pf, k_pred, dt, n_steps, config)
     else:
         if fronts is None:
             fronts = _sr_fronts(train, k_sr, config)
-        out = _prognose_trend(train, fronts, tau, yk, hz, spacing, k_sel, k_pf, k_pred, dt, n_steps, config)
+        out = _prognose_trend(train, fronts, tau, yk, rows.size, hz, spacing, k_sel, k_pf, k_pred, dt, n_steps, config)
     n_rows = rows.size
     expression, sigma_y, theta, x_mean, pred = out
     theta, x_mean = theta[:n_rows], np.asarray(x_mean, float)[:n_rows]
@@ -845,7 +866,7 @@ def degradation_family(train: Sequence[Trajectory], zone: HazardZone, config: Pr
     return "trend", stats
 
 
-def _prognose_trend(train, fronts, tau, yk, hz, spacing, k_sel, k_pf, k_pred, dt, n_steps, config):
+def _prognose_trend(train, fronts, tau, yk, n_valid, hz, spacing, k_sel, k_pf, k_pred, dt, n_steps, config):
     """Steps 2 and 4–6 of the module docstring: SR trend, RLS, filter, prediction at every row."""
     dtype = default_float()
     st = _select_structure(fronts, train, k_sel, config.sr_n_iter, config.sr_n_restarts)
@@ -871,21 +892,22 @@ def _prognose_trend(train, fronts, tau, yk, hz, spacing, k_sel, k_pf, k_pred, dt
                          forgetting=config.rls_forgetting)
     theta, info = _rls_scan(rls, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype))
     theta = _usable_thetas(g, tau, np.asarray(theta, float), th0)
-    chol = _sqrt_cov(np.asarray(info, float), sigma_y, p, config.param_scale)
+    theta = _hold_last(theta, n_valid)
+    chol = _hold_last(_sqrt_cov(np.asarray(info, float), sigma_y, p, config.param_scale), n_valid)
 
     sigma_x = config.process_noise * sigma_y / math.sqrt(spacing)
     model = ExpressionDegradation(g, x0_mean=float(yk[0]), x0_std=sigma_y, theta_mean=th_sr, theta_std=0.0,
                                   sigma_x=sigma_x, sigma_theta=0.0, sigma_y=sigma_y, param_walk=False, dtype=dtype)
     pf = SIRParticleFilter(model, config.n_particles, resampling=config.resampling, ess_threshold=config.ess_threshold)
     th_tr = jnp.asarray(theta[:, :p], dtype)
-    states, x_mean = _filter_scan(pf, k_pf, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype), th_tr)
+    states, x_mean = _filter_scan(pf, k_pf, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype), th_tr, jnp.asarray(n_valid))
     pred = tuple(np.asarray(a, float)
                  for a in _predict_rows(model, k_pred, states, th_tr, jnp.asarray(chol, dtype), hz, dt, n_steps))
     expression = DG.tree_to_string(st.tree, th_sr, t_name=f"(t/{st.t_scale:.6g})")
     return expression, sigma_y, theta, x_mean, pred
 
 
-def _prognose_jumps(stats: JP.JumpStatistics, tau, yk, zone: HazardZone, hz, k_pf, k_pred, dt, n_steps,
+def _prognose_jumps(stats: JP.JumpStatistics, tau, yk, n_valid, zone: HazardZone, hz, k_pf, k_pred, dt, n_steps,
                     config: PrognosisConfig):
     r"""The compound-Poisson prognosis of one unit (:class:`~ehsa_jax.prognosis.models.JumpDiffusionDegradation`).
 
@@ -902,6 +924,7 @@ def _prognose_jumps(stats: JP.JumpStatistics, tau, yk, zone: HazardZone, hz, k_p
     fail = 0.5 * (float(zone.lower) + float(zone.upper))
     a, b, m, s = JP.unit_jump_parameters(stats, tau, yk, fail, jump_sigma=config.jump_sigma,
                                          jump_min_frac=config.jump_min_frac)
+    a, b, m, s = (_hold_last(v, n_valid) for v in (a, b, m, s))
     theta = np.stack([a / b, m, s], axis=1)
     model = JumpDiffusionDegradation(
         x0_mean=float(yk[0]), x0_std=stats.sigma_y + stats.sigma_y_rel * abs(float(yk[0])), drift=stats.drift,
@@ -909,7 +932,7 @@ def _prognose_jumps(stats: JP.JumpStatistics, tau, yk, zone: HazardZone, hz, k_p
         sigma_y=stats.sigma_y, sigma_y_rel=stats.sigma_y_rel, dtype=dtype)
     pf = SIRParticleFilter(model, config.n_particles, resampling=config.resampling, ess_threshold=config.ess_threshold)
     th = jnp.asarray(theta, dtype)
-    states, x_mean = _filter_scan(pf, k_pf, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype), th)
+    states, x_mean = _filter_scan(pf, k_pf, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype), th, jnp.asarray(n_valid))
     pred = tuple(np.asarray(v, float) for v in _predict_rows_jump(
         model, k_pred, states, th, jnp.asarray(a, dtype), jnp.asarray(b, dtype), hz, dt, n_steps))
     rate = stats.n_jumps / max(stats.exposure_fh, 1e-300)
