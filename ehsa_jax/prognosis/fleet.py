@@ -35,6 +35,12 @@ For every faulty actuator u of a fault case that was detected, :func:`prognose_c
    bound width α (t_EoL − t_detect)), mean RA and CRA at λ = 1 with ``cra_weights`` ("linear": the
    later predictions weigh more, Saxena et al. 2010) on the point prediction ``point``.
 
+Where the training lives grow mostly by jumps (``PrognosisConfig.degradation``,
+:func:`degradation_family`), steps 2 and 4–6 use the compound-Poisson model instead
+(:func:`_prognose_jumps`, :mod:`ehsa_jax.prognosis.jumps`): a jump rate and jump sizes from the
+training lives, the rate's Gamma posterior updated by the unit's own jumps, the filter on the
+jump-diffusion, and each predicted particle with its own rate.
+
 The predicted unit's truth (t_EoL, onset) enters only step 7; its points enter steps 4–6 up to the
 prediction time only (every random draw of row k comes from ``fold_in(key, k)``, so predictions
 made with fewer points are the same). Measurement noise σ_y, when not given, is estimated from
