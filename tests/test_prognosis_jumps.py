@@ -70,7 +70,10 @@ def test_jump_transition_moments():
                                      log_size_mean=m, log_size_std=s, sigma_y=0.01, dtype=jnp.float64)
     n = 400_000
     z = model.sample_initial(jax.random.key(0), n)
-    eps = jax.random.normal(jax.random.key(1), (3, n), jnp.float64)
+    eps = model.process_noise.sample(jax.random.key(1), (3, n), jnp.float64)
+    e = np.asarray(eps)
+    assert abs(e[0].mean()) < 0.01 and abs(e[0].std() - 1) < 0.01 and abs(e[2].std() - 1) < 0.01
+    assert e[1].min() >= 0.0 and e[1].max() < 1.0 and abs(e[1].mean() - 0.5) < 0.005
     z1 = jax.vmap(model.transition, in_axes=(1, 1, None, None), out_axes=1)(z, eps, 0.0, dt)
     dx = np.asarray(z1[0])
     p = -math.expm1(-rate * dt)
@@ -99,11 +102,11 @@ def test_jump_rul_is_the_waiting_time_for_the_jumps_to_failure():
     assert float(r.median) == pytest.approx(2.674 / rate, rel=0.05)  # Gamma(3) median 2.674
 
 
-def _trajs(kind, rng, n=5):
+def _trajs(kind, rng, n=5, dt=5.0):
     out = []
     for u in range(n):
         if kind == "jump":
-            tau, _, y, _ = _jump_life(rng, rate=0.008, m=0.0, s=0.2, drift=2e-4, s0=0.004, rho=0.02, t_end=3000.0)
+            tau, _, y, _ = _jump_life(rng, rate=0.008, m=0.0, s=0.2, drift=2e-4, s0=0.004, rho=0.02, t_end=3000.0, dt=dt)
             # the life ends at the first point at or above 3.5 (the failure level)
             k = int(np.argmax(y >= 3.5)) if np.any(y >= 3.5) else y.size - 1
             t = 300.0 + tau[: k + 1]
@@ -114,8 +117,8 @@ def _trajs(kind, rng, n=5):
             tau = t - 300.0
             y = 0.05 * np.expm1(tau / (250.0 + 30.0 * u)) + 0.02 * rng.standard_normal(t.size)
             eol = float(t[-1])
-        tt = np.concatenate([np.arange(0.0, 300.0, 5.0), t])
-        yy = np.concatenate([0.004 * rng.standard_normal(60), y])
+        tt = np.concatenate([np.arange(0.0, 300.0, dt), t])
+        yy = np.concatenate([0.004 * rng.standard_normal(int(300.0 / dt)), y])
         det = float(t[np.argmax(y > 0.3)]) if np.any(y > 0.3) else float(t[1])
         out.append(PF.Trajectory(unit=u + 1, t_fh=tt, y=yy, t_detect_fh=det, t_eol_fh=eol, t_onset_fh=300.0))
     return out
@@ -140,8 +143,8 @@ def test_jump_prognosis_of_a_synthetic_jump_fleet_is_calibrated():
     true RUL of about 9 units in 10, and the mean RUL is the truth's within the waiting time's scatter
     (a Gamma of about 3 jumps: coefficient of variation about 0.6)."""
     rng = np.random.default_rng(6)
-    trajs = _trajs("jump", rng, n=12)
-    res = PF.prognose_case(trajs, jax.random.key(7), PF.PrognosisConfig(n_particles=500, pred_substeps=1, horizon_factor=2.0))
+    trajs = _trajs("jump", rng, n=12, dt=10.0)
+    res = PF.prognose_case(trajs, jax.random.key(7), PF.PrognosisConfig(n_particles=400, pred_substeps=2, horizon_factor=2.0))
     assert all(u.metrics["family"] == "jump" for u in res.units) and len(res.units) == 12
     inside = np.array([u.rul_lower[0] <= u.rul_true[0] <= u.rul_upper[0] for u in res.units])
     assert inside.sum() >= 9

@@ -300,6 +300,22 @@ _JUMP_RULES = (
 )
 
 
+class JumpProcessNoise(AbstractNoise):
+    """The draws of one jump-diffusion step, ``(3, ...)``: row 0 (diffusion) and row 2 (log jump
+    size) standard normal, row 1 (the jump event) uniform on [0, 1). A uniform compared with the
+    jump probability replaces a normal mapped through Φ: the erfc of Φ was half the cost of a
+    prediction step in float64."""
+
+    def sample(self, key, shape, dtype=None):
+        dtype = default_float() if dtype is None else dtype
+        if len(shape) < 1 or shape[0] != 3:
+            raise ValueError(f"JumpProcessNoise: shape must be (3, ...), got {shape}")
+        k_n, k_u = jax.random.split(key)
+        e = jax.random.normal(k_n, (2,) + tuple(shape[1:]), dtype)
+        u = jax.random.uniform(k_u, (1,) + tuple(shape[1:]), dtype)
+        return jnp.concatenate([e[:1], u, e[1:]])
+
+
 class JumpDiffusionDegradation(AbstractDegradationModel):
     r"""Fault indicator that grows by random jumps on a slow drift: a compound-Poisson process.
 
@@ -307,10 +323,10 @@ class JumpDiffusionDegradation(AbstractDegradationModel):
     its deformation threshold, docs/model.md §3.3) a smooth trend cannot forecast the next event;
     this model describes the growth as what it is. Over a step dt [h]:
 
-    $x_{k+1} = x_k + \mu\, dt + \sigma_x \sqrt{dt}\, e_0 + J\, \mathbb 1[\Phi(e_1) < 1 - e^{-\lambda\, dt}]$,
+    $x_{k+1} = x_k + \mu\, dt + \sigma_x \sqrt{dt}\, e_0 + J\, \mathbb 1[u < 1 - e^{-\lambda\, dt}]$,
     $J = \exp(m + s\, e_2)$,
 
-    with $e \sim \mathcal N(0, I_3)$: at most one jump per step (the step is taken short against
+    with $e_0, e_2 \sim \mathcal N(0, 1)$ and $u \sim U[0, 1)$ (:class:`JumpProcessNoise`): at most one jump per step (the step is taken short against
     1/λ; the error, the probability of two jumps in one step, is about $(\lambda dt)^2 / 2$), jumps
     of lognormal size (always in the direction of the fault), a drift μ and a diffusion σ_x for
     the growth between jumps. The measurement is $y = x + \sigma(x)\, v$ with a noise that grows
@@ -324,7 +340,7 @@ class JumpDiffusionDegradation(AbstractDegradationModel):
 
     **Fields:** ``x0_mean``, ``x0_std`` [f]; ``drift`` μ [f/h]; ``sigma_x`` [f/√h]; ``rate_mean``
     [1/h]; ``log_size_mean`` [log f]; ``log_size_std`` [-]; ``sigma_y`` [f]; ``sigma_y_rel`` ρ [-];
-    ``process_noise`` (standard normal: the jump draws map it through Φ) and ``measurement_noise``.
+    ``process_noise`` (:class:`JumpProcessNoise`) and ``measurement_noise``.
     Concrete values are validated at construction (``ValueError`` naming the field), traced ones
     by :meth:`check_params`.
     """
@@ -348,7 +364,7 @@ class JumpDiffusionDegradation(AbstractDegradationModel):
                             ("rate_mean", rate_mean), ("log_size_mean", log_size_mean),
                             ("log_size_std", log_size_std), ("sigma_y", sigma_y), ("sigma_y_rel", sigma_y_rel)):
             setattr(self, name, _arr(value, dtype))
-        self.process_noise = GaussianNoise()
+        self.process_noise = JumpProcessNoise()
         self.measurement_noise = GaussianNoise() if measurement_noise is None else measurement_noise
         for name, rule in _JUMP_RULES:
             value = getattr(self, name)
@@ -391,7 +407,7 @@ class JumpDiffusionDegradation(AbstractDegradationModel):
 
     def transition(self, z, eps, t, dt):
         x, rate, m, s = z[0], z[1], z[2], z[3]
-        jump = jax.scipy.special.ndtr(eps[1]) < self.jump_probability(rate, dt)
+        jump = eps[1] < self.jump_probability(rate, dt)
         size = jnp.exp(m + s * eps[2])
         x_new = x + self.drift * dt + self.sigma_x * jnp.sqrt(dt) * eps[0] + jnp.where(jump, size, 0.0)
         return z.at[0].set(x_new)
