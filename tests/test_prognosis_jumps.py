@@ -2,6 +2,7 @@
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -150,3 +151,19 @@ def test_jump_prognosis_of_a_synthetic_jump_fleet_is_calibrated():
     assert inside.sum() >= 9
     ratio = np.array([u.rul_mean[0] / u.rul_true[0] for u in res.units])
     assert 0.6 < np.exp(np.mean(np.log(ratio))) < 1.7
+
+
+def test_jump_model_bad_parameters_name_the_field():
+    good = dict(x0_mean=0.0, x0_std=0.0, drift=0.0, sigma_x=0.0, rate_mean=0.01, log_size_mean=0.0,
+                log_size_std=0.2, sigma_y=0.01)
+    for field, bad in (("rate_mean", -1.0), ("sigma_y", 0.0), ("log_size_std", float("nan")), ("sigma_y_rel", -0.1)):
+        with pytest.raises(ValueError, match=f"JumpDiffusionDegradation: {field} must be finite"):
+            JumpDiffusionDegradation(**{**good, field: bad})
+    model = JumpDiffusionDegradation(**good)
+
+    @jax.jit
+    def f(rate):
+        return eqx.tree_at(lambda m: m.rate_mean, model, rate).check_params().rate_mean
+
+    with pytest.raises(Exception, match="rate_mean must be finite and >= 0"):
+        jax.block_until_ready(f(jnp.asarray(-1.0)))

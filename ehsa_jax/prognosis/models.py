@@ -109,6 +109,23 @@ def _allowed(rule: str) -> str:
     return "finite" if rule == "any" else f"finite and {rule}"
 
 
+def _validate(model, rules, name: str) -> None:
+    """ValueError naming the field, its value and the allowed range for each concrete parameter out of its rule."""
+    for field, rule in rules:
+        value = getattr(model, field)
+        if _is_concrete(value) and not np.all(_param_ok(np, np.asarray(value), rule)):
+            raise ValueError(f"{name}: {field} must be {_allowed(rule)}, got {np.asarray(value).tolist()}")
+
+
+def _with_checks(model, rules, name: str):
+    """``model`` with an ``eqx.error_if`` on each parameter of ``rules`` (traced values)."""
+    checked = {}
+    for field, rule in rules:
+        a = getattr(model, field)
+        checked[field] = eqx.error_if(a, ~jnp.all(_param_ok(jnp, a, rule)), f"{name}: {field} must be {_allowed(rule)}")
+    return eqx.tree_at(lambda m: [getattr(m, k) for k in checked], model, list(checked.values()))
+
+
 class ExpressionDegradation(AbstractDegradationModel):
     r"""Fault indicator driven by a parametric trend g(t; θ) (e.g. a symbolic-regression model).
 
@@ -189,21 +206,11 @@ class ExpressionDegradation(AbstractDegradationModel):
         self.process_noise = GaussianNoise() if process_noise is None else process_noise
         self.measurement_noise = GaussianNoise() if measurement_noise is None else measurement_noise
         self.param_walk = param_walk
-        for name, rule in _PARAM_RULES:
-            value = getattr(self, name)
-            if _is_concrete(value) and not np.all(_param_ok(np, np.asarray(value), rule)):
-                raise ValueError(
-                    f"ExpressionDegradation: {name} must be {_allowed(rule)}, got {np.asarray(value).tolist()}"
-                )
+        _validate(self, _PARAM_RULES, "ExpressionDegradation")
 
     def check_params(self) -> "ExpressionDegradation":
         """The model with ``eqx.error_if`` checks of every parameter (for traced values; see the class docstring)."""
-        checked = {}
-        for name, rule in _PARAM_RULES:
-            a = getattr(self, name)
-            bad = ~jnp.all(_param_ok(jnp, a, rule))
-            checked[name] = eqx.error_if(a, bad, f"ExpressionDegradation: {name} must be {_allowed(rule)}")
-        model = eqx.tree_at(lambda m: [getattr(m, k) for k in checked], self, list(checked.values()))
+        model = _with_checks(self, _PARAM_RULES, "ExpressionDegradation")
         return eqx.tree_at(
             lambda m: (m.process_noise, m.measurement_noise),
             model,
@@ -366,21 +373,11 @@ class JumpDiffusionDegradation(AbstractDegradationModel):
             setattr(self, name, _arr(value, dtype))
         self.process_noise = JumpProcessNoise()
         self.measurement_noise = GaussianNoise() if measurement_noise is None else measurement_noise
-        for name, rule in _JUMP_RULES:
-            value = getattr(self, name)
-            if _is_concrete(value) and not np.all(_param_ok(np, np.asarray(value), rule)):
-                raise ValueError(
-                    f"JumpDiffusionDegradation: {name} must be {_allowed(rule)}, got {np.asarray(value).tolist()}"
-                )
+        _validate(self, _JUMP_RULES, "JumpDiffusionDegradation")
 
     def check_params(self) -> "JumpDiffusionDegradation":
         """The model with ``eqx.error_if`` checks of every parameter (for traced values)."""
-        checked = {}
-        for name, rule in _JUMP_RULES:
-            a = getattr(self, name)
-            bad = ~jnp.all(_param_ok(jnp, a, rule))
-            checked[name] = eqx.error_if(a, bad, f"JumpDiffusionDegradation: {name} must be {_allowed(rule)}")
-        model = eqx.tree_at(lambda m: [getattr(m, k) for k in checked], self, list(checked.values()))
+        model = _with_checks(self, _JUMP_RULES, "JumpDiffusionDegradation")
         return eqx.tree_at(lambda m: m.measurement_noise, model, self.measurement_noise.check_params())
 
     @property
