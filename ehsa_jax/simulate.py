@@ -459,10 +459,18 @@ def _select(rec: dict, record) -> dict:
 
 
 @eqx.filter_jit
-def _run(params: PairParams, inputs: PairInputs, keys, state0: SimState, current, open_loop, *, cfg: _Config,
-         save_state: bool, record, acc: Accumulator | None, checkpoint: bool):
-    """Core engine: batch of B systems; inputs, keys, current carry a leading B axis."""
+def _run(params: PairParams, inputs: PairInputs, keys, state0: SimState | None, y0, controller_state, current,
+         open_loop, *, cfg: _Config, save_state: bool, record, acc: Accumulator | None, checkpoint: bool):
+    """Core engine: batch of B systems; inputs, keys, current carry a leading B axis.
+
+    The initial state (``state0``, else `init_batch` from ``y0`` and ``controller_state``) is built
+    inside the compiled function: evaluated eagerly it cost ≈ 9 ms per call, a fifth of a 1 s run
+    of one pair.
+    """
     batch = inputs.x_cmd.shape[0]
+    if state0 is None:
+        state0 = init_batch(params, inputs, y0=y0, controller_state=controller_state)
+    state0 = _as_engine_state(state0)
     params_e = _engine_params(params)
     dtype = params.dtype
     acc_init, acc_update, acc_finish = (None, None, None) if acc is None else (tuple(acc) + (None,))[:3]
@@ -576,8 +584,6 @@ def simulate_batch(
             raise ValueError("keys (B,) are required for the sensor noise; pass noise=False for a noise-free run")
         if keys.shape != (batch,):
             raise ValueError(f"keys must have shape ({batch},) (one per system), got {keys.shape}")
-    if state is None:
-        state = init_batch(params, inputs, y0=y0, controller_state=controller_state)
     if current is not None:
         current = jnp.asarray(current, dtype)
         if current.shape != inputs.solenoid_on.shape:
@@ -591,7 +597,11 @@ def simulate_batch(
         record = tuple(record)
     cfg = _Config(n_substeps(params, dt), step_size(params, dt), solver, stepsize_controller, converters == "ideal",
                   noise)
-    res = _run(params, inputs, keys if noise else None, _as_engine_state(state), current, open_loop, cfg=cfg,
+    if state is not None:
+        y0 = controller_state = None
+    elif y0 is not None:
+        y0 = jnp.asarray(y0, dtype)
+    res = _run(params, inputs, keys if noise else None, state, y0, controller_state, current, open_loop, cfg=cfg,
                save_state=save_state, record=record, acc=acc, checkpoint=checkpoint)
     if throw:
         res = eqx.error_if(res, jnp.any(res.failed), "simulation failed: non-finite state (see SimResult.fail_tick)")
