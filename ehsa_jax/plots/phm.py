@@ -73,7 +73,7 @@ def report_figures(out: Path, series: Sequence, detections: Sequence, monitored:
             if u.times.size == 0:
                 continue
             p = PP.plot_alpha_lambda(str(out / f"alpha_lambda_{mode}_u{u.unit}.png"), u.times, u.samples, u.weights,
-                                     u.t_eol, alpha=alpha, t_p=u.t_detect,
+                                     u.t_eol, alpha=alpha, t_p=u.t_detect, point=pr.variants["ra"]["point"],
                                      title=f"{mode}: aircraft {u.unit}, α-λ (α = {alpha:g})")
             names.append(Path(p).name)
         u = next((u for u in pr.units if u.times.size), None)

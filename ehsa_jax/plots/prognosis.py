@@ -53,13 +53,15 @@ def plot_alpha_lambda(
     t_p: Optional[float] = None,
     title: str = "α-λ performance",
     time_unit: str = "FH",
+    point: str = "median",
 ) -> str:
     r"""α-λ plot: ⟨r(t)⟩ and its 5–95 % band against r_*(t) = t_EoL − t and the cone $(1 \pm \alpha)\, r_*(t)$.
 
     **Arguments:** `path` output file; `times` ``(P,)`` prediction times; `samples`/`weights`
     ``(P, N)`` predicted RUL distribution (weights ``None`` = uniform); `t_eol` true end of life;
     `alpha` cone half-width; `t_p` first prediction time (default ``times[0]``), marked with a line;
-    `time_unit` axis label.
+    `time_unit` axis label; `point` the point prediction drawn, ``"median"`` or ``"mean"`` (the one
+    the metrics scored).
 
     **Returns:** ``path``.
     """
@@ -67,16 +69,18 @@ def plot_alpha_lambda(
     samples = np.asarray(samples, float)
     weights = np.ones_like(samples) if weights is None else np.asarray(weights, float)
     w = weights / weights.sum(axis=1, keepdims=True)
-    mean = np.sum(w * samples, axis=1)
-    band = np.stack([_weighted_quantiles(s, ww, (0.05, 0.95)) for s, ww in zip(samples, w)])
+    if point not in ("mean", "median"):
+        raise ValueError(f"point = {point!r}; allowed: 'mean', 'median'")
+    band = np.stack([_weighted_quantiles(s, ww, (0.05, 0.5, 0.95)) for s, ww in zip(samples, w)])
+    pred = np.sum(w * samples, axis=1) if point == "mean" else band[:, 1]
     t_p = times[0] if t_p is None else t_p
     tt = np.linspace(min(t_p, times[0]), t_eol, 200)
     r = t_eol - tt
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     ax.fill_between(tt, (1 - alpha) * r, (1 + alpha) * r, color="0.85", label=f"±{alpha:.0%} cone")
     ax.plot(tt, r, "k--", lw=1, label="true RUL $r_*(t)$")
-    ax.fill_between(times, band[:, 0], band[:, 1], color="C0", alpha=0.3, label="5–95 % band")
-    ax.plot(times, mean, "C0o-", ms=3, label="mean predicted RUL")
+    ax.fill_between(times, band[:, 0], band[:, 2], color="C0", alpha=0.3, label="5–95 % band")
+    ax.plot(times, pred, "C0o-", ms=3, label=f"{point} predicted RUL")
     ax.axvline(t_p, color="0.5", lw=0.8)
     ax.set_xlabel(f"time [{time_unit}]")
     ax.set_ylabel(f"RUL [{time_unit}]")
@@ -189,8 +193,9 @@ def plot_case_alpha_lambda(case_result, path: str, *, unit: Optional[int] = None
         title = f"α-λ, unit {u.unit}"
         if m:
             title += f": RA {m['ra_mean']:.0%}, CRA {m['cra']:.0%}, PH {m['ph_fh']:.0f} {time_unit}"
+    point = case_result.variants.get("ra", {}).get("point", "mean")
     return plot_alpha_lambda(path, u.times, u.samples, u.weights, u.t_eol, alpha=alpha, t_p=u.t_detect,
-                             title=title, time_unit=time_unit)
+                             title=title, time_unit=time_unit, point=point)
 
 
 def plot_case_prognosis(case_result, path: str, *, unit: Optional[int] = None, at: Optional[float] = None,
