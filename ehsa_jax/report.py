@@ -546,6 +546,13 @@ def results_markdown(r: dict) -> str:
     models = [f"{mode}: {', '.join(c.get('degradation') or ['none'])}" for mode, c in r["cases"].items()]
     lines += ["", "Degradation model (trend: symbolic regression + RLS; jump: compound Poisson, "
               "docs/design.md): " + "; ".join(models) + "."]
+    variants = next((c["prognosis"]["variants"] for c in r["cases"].values()
+                     if isinstance(c.get("prognosis"), dict) and c["prognosis"].get("variants")), None)
+    if variants is not None:
+        ra, ph, al = variants["ra"], variants["ph"], variants["alpha_lambda"]
+        lines += ["", f"Prognostic metrics (Saxena et al. 2010, docs/metrics.md): RA and CRA on the {ra['point']} "
+                  f"of the predicted RUL distribution, averaged {ra['mean']}; PH with α = {ph['alpha']:g} "
+                  f"({ph['variant'].replace('_', ' ')}), β = {ph['beta']:g}; α-λ with α = {al['alpha']:g}."]
     fa = r["false_alarms_per_1000fh"]
     lines += ["", f"False alarms per 1000 FH (target 0 on the healthy fleet): total {_fmt(fa['total'], '.2f')}; " +
               ", ".join(f"{k} {_fmt(v, '.2f')}" for k, v in fa["per_technique"].items()) +

@@ -39,6 +39,13 @@ def test_markdown_marks_met_and_missed_targets():
              wall_s=1.0, timings=dict(campaigns_wall_s=1.0))
     md = R.results_markdown(r)
     assert "12.0 (15.3) ✓" in md and "30 (44) ✗" in md
+    assert "Prognostic metrics" not in md  # no prognosis, no variant line
+    from ehsa_jax.prognosis.fleet import PrognosisConfig
+
+    case["prognosis"] = dict(variants=PrognosisConfig().variants())
+    md = R.results_markdown(r)
+    line = next(ln for ln in md.splitlines() if ln.startswith("Prognostic metrics"))
+    assert "on the median of the predicted RUL" in line and "α = 0.1 (from then on)" in line
 
 
 @pytest.mark.slow
