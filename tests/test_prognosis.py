@@ -459,6 +459,7 @@ def test_figures(tmp_path):
     weights = rng.random((times.size, 300))
     paths = [
         PL.plot_alpha_lambda(str(tmp_path / "al.png"), times, samples, weights, t_eol, alpha=0.2),
+        PL.plot_alpha_lambda(str(tmp_path / "al_mean.png"), times, samples, weights, t_eol, point="mean"),
         PL.plot_rul_pdf(str(tmp_path / "sub" / "pdf.png"), times[::3], samples[::3], None, t_eol=t_eol),
         PL.plot_degradation_fit(
             str(tmp_path / "fit.png"), times, 0.1 * np.exp(0.02 * times), lambda t: 0.1 * np.exp(0.02 * t),
@@ -470,3 +471,5 @@ def test_figures(tmp_path):
             head = f.read(8)
         assert head == b"\x89PNG\r\n\x1a\n"
         assert os.path.getsize(p) > 5000  # a drawn figure, not an empty canvas
+    with pytest.raises(ValueError, match="point = 'mode'; allowed"):
+        PL.plot_alpha_lambda(str(tmp_path / "bad.png"), times, samples, weights, t_eol, point="mode")
