@@ -193,9 +193,8 @@ def plot_case_alpha_lambda(case_result, path: str, *, unit: Optional[int] = None
         title = f"α-λ, unit {u.unit}"
         if m:
             title += f": RA {m['ra_mean']:.0%}, CRA {m['cra']:.0%}, PH {m['ph_fh']:.0f} {time_unit}"
-    point = case_result.variants.get("ra", {}).get("point", "mean")
     return plot_alpha_lambda(path, u.times, u.samples, u.weights, u.t_eol, alpha=alpha, t_p=u.t_detect,
-                             title=title, time_unit=time_unit, point=point)
+                             title=title, time_unit=time_unit, point=case_result.variants["ra"]["point"])
 
 
 def plot_case_prognosis(case_result, path: str, *, unit: Optional[int] = None, at: Optional[float] = None,

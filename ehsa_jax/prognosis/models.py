@@ -333,12 +333,13 @@ class JumpDiffusionDegradation(AbstractDegradationModel):
     $x_{k+1} = x_k + \mu\, dt + \sigma_x \sqrt{dt}\, e_0 + J\, \mathbb 1[u < 1 - e^{-\lambda\, dt}]$,
     $J = \exp(m + s\, e_2)$,
 
-    with $e_0, e_2 \sim \mathcal N(0, 1)$ and $u \sim U[0, 1)$ (:class:`JumpProcessNoise`): at most one jump per step (the step is taken short against
-    1/λ; the error, the probability of two jumps in one step, is about $(\lambda dt)^2 / 2$), jumps
-    of lognormal size (always in the direction of the fault), a drift μ and a diffusion σ_x for
-    the growth between jumps. The measurement is $y = x + \sigma(x)\, v$ with a noise that grows
-    with the indicator, $\sigma(x) = \sigma_y + \rho\, |x|$ (a condition-dependent gain multiplies
-    the indicator, so its scatter scales with it), $v \sim$ ``measurement_noise``.
+    with $e_0, e_2 \sim \mathcal N(0, 1)$ and $u \sim U[0, 1)$ (:class:`JumpProcessNoise`): at most
+    one jump per step (the step is taken short against 1/λ; the error, the probability of two jumps
+    in one step, is about $(\lambda dt)^2 / 2$), jumps of lognormal size (always in the direction of
+    the fault), a drift μ and a diffusion σ_x for the growth between jumps. The measurement is
+    $y = x + \sigma(x)\, v$ with a noise that grows with the indicator,
+    $\sigma(x) = \sigma_y + \rho\, |x|$ (a condition-dependent gain multiplies the indicator, so its
+    scatter scales with it), $v \sim$ ``measurement_noise``.
 
     **State** $z = [x, \lambda, m, s]$: the indicator [f], the jump rate λ [1/h] and the log-size
     mean m and std s [log f], the last three constant in time (a particle's own parameters; the
