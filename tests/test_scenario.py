@@ -275,6 +275,48 @@ def test_pulses_on_grid_equal_the_full_sum(dtype):
                                np.asarray(cm.basic_command(t, phase, basic, c)), rtol=0, atol=tol)
 
 
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_pulse_sum_skips_idle_slots_and_equals_the_sum_over_every_slot(dtype):
+    # windows of events with 0 to 40 active slots of 120 (inactive slots carry junk amplitudes and a
+    # zero duration, whose pulse would be NaN); vmapped, the loop over the active slots runs to the
+    # batch's largest count, so each row must also equal its own unbatched sum (to round-off: a
+    # junk slot added past a row's count would move it by ~1)
+    c = ScenarioSettings().commands
+    dt, n, m = 1e-3, 4000, 120
+    t = 100.0 + dt * jnp.arange(n, dtype=dtype)
+    rng = np.random.default_rng(5)
+    counts = [0, 1, 7, 40]
+    rows = []
+    for k in counts:
+        act = np.zeros(m, bool)
+        act[rng.choice(m, k, replace=False)] = True
+        onset = 100.0 + rng.uniform(-3.0, 4.0, m)
+        dur = np.where(act, rng.uniform(0.1, 4.0, m), 0.0)
+        amp = np.where(act, rng.normal(0.0, 1e-3, m), rng.normal(0.0, 1.0, m))
+        rows.append((onset, amp, dur, act))
+    onset, amp, dur, act = (np.stack(x) for x in zip(*rows))
+    ev = cm.CommandEvents(onset_s=jnp.asarray(onset, dtype), amplitude_m=jnp.asarray(amp, dtype),
+                          duration_s=jnp.asarray(dur, dtype), large=jnp.asarray(act), active=jnp.asarray(act))
+    batched = np.asarray(jax.jit(jax.vmap(lambda e: cm.sum_pulses(t, e, c.edge_fraction)))(ev))
+    tt = np.asarray(t, np.float64)
+    eps = float(jnp.finfo(dtype).eps)
+    for i, k in enumerate(counts):
+        on = act[i]
+        # round-off: t - t_e carries ~eps |t| [s], times the steepest edge, summed over the pulses
+        slope = np.sum(np.abs(amp[i, on]) * np.pi / (2 * c.edge_fraction * dur[i, on]))
+        tol = 8 * eps * (float(tt.max()) * slope + 1e-3 * max(k, 1))
+        one = np.asarray(cm.sum_pulses(t, jax.tree.map(lambda a: a[i], ev), c.edge_fraction))
+        np.testing.assert_allclose(batched[i], one, rtol=0, atol=tol)
+        ref = np.zeros(n)
+        for j in np.flatnonzero(on):
+            d, r = dur[i, j], c.edge_fraction * dur[i, j]
+            up = 0.5 * (1 - np.cos(np.pi * np.clip((tt - onset[i, j]) / r, 0, 1)))
+            down = 0.5 * (1 - np.cos(np.pi * np.clip((d - (tt - onset[i, j])) / r, 0, 1)))
+            ref += amp[i, j] * np.minimum(up, down)
+        np.testing.assert_allclose(batched[i], ref, rtol=0, atol=tol)
+        assert (np.count_nonzero(ref) > 500) == (k > 0)
+
+
 def test_usage_counts_match_phase_rates_and_regenerated_events(flight, settings):
     u, c = flight.usage, settings.commands
     ph = np.asarray(u.phase)

@@ -180,15 +180,23 @@ def pulse(t_rel_s: Float[Array, "*n"], duration_s, edge_fraction: float) -> Floa
 
 
 def sum_pulses(t_s: Float[Array, " T"], events: CommandEvents, edge_fraction: float) -> Float[Array, " T"]:
-    """Σ_e A_e p(t - t_e) over event slots (flattened), memory O(T) (a scan over slots) [m]."""
+    """Σ_e A_e p(t - t_e) over the active event slots, in their flattened order, memory O(T) [m].
+
+    Only the slots that carry a pulse (active, A ≠ 0) are evaluated: a stable sort moves them to
+    the front in their order and a loop runs over their number, so the sum is the one over every
+    slot term by term (an inactive slot adds exactly zero). A window's events come from the usage
+    samples that can overlap it, about 280 slots of which a few percent are active: evaluating
+    every slot on every tick made the random commands ~80 % of a window's input generation.
+    """
     flat = jax.tree.map(lambda a: a.reshape(-1), events)
+    live = flat.active & (flat.amplitude_m != 0.0)
+    order = jnp.argsort(~live, stable=True)
+    onset, amp, dur = flat.onset_s[order], flat.amplitude_m[order], flat.duration_s[order]
 
-    def body(acc, e):
-        amp = jnp.where(e.active, e.amplitude_m, 0.0)
-        return acc + amp * pulse(t_s - e.onset_s, e.duration_s, edge_fraction), None
+    def body(i, acc):
+        return acc + amp[i] * pulse(t_s - onset[i], dur[i], edge_fraction)
 
-    out, _ = jax.lax.scan(body, jnp.zeros_like(t_s), flat)
-    return out
+    return jax.lax.fori_loop(0, jnp.sum(live, dtype=jnp.int32), body, jnp.zeros_like(t_s))
 
 
 def sum_pulses_on_grid(t_s: Float[Array, " T"], events: CommandEvents, edge_fraction: float, dt_s: float,
