@@ -241,6 +241,26 @@ def test_magnet_thermal_steady_state_and_time_constant():
     np.testing.assert_allclose(t2[:6000], ref, rtol=1e-10)
 
 
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_excess_integral_equals_the_sum_over_every_threshold(dtype):
+    # samples below the grid, above its top, exactly on grid points, and masked ones (hot padding)
+    g = np.asarray(U.MAGNET_T0_GRID_K)
+    rng = np.random.default_rng(3)
+    t = np.concatenate([rng.uniform(270.0, 420.0, 20000), g[[0, 7, -1]], np.full(500, 450.0)])
+    valid = np.ones(t.shape, bool)
+    valid[-500:] = False
+    t_d = np.asarray(jnp.asarray(t, dtype), np.float64)
+    ref = 0.1 * np.sum(np.where(valid[:, None], np.maximum(t_d[:, None] - g[None, :], 0.0), 0.0), axis=0)
+    out = np.asarray(jax.jit(lambda x, v: U.excess_integral(x, v, U.MAGNET_T0_GRID_K, 0.1))(
+        jnp.asarray(t, dtype), jnp.asarray(valid)))
+    # float32: the sums of ~2e4 terms, relative ~1e-6; float64 to round-off
+    rtol = 1e-12 if dtype == jnp.float64 else 2e-6
+    np.testing.assert_allclose(out, ref, rtol=rtol, atol=rtol * ref.max() * 1e-3)
+    assert ref[-1] > 0 and ref[0] > 10 * ref[-1]  # thresholds both crossed often and rarely
+    with pytest.raises(ValueError, match="uniform"):
+        U.excess_integral(jnp.asarray(t), jnp.asarray(valid), (290.0, 300.0, 305.0), 0.1)
+
+
 def test_demagnetization_scales_torque_constants():
     p = nominal(jnp.float64)
     d = 0.1

@@ -154,7 +154,9 @@ def rainflow_histogram(x: Float[Array, " L"], valid: Bool[Array, " L"], edges: F
     def body(carry, k):
         buf, base, top, hist, over = carry
         active = k < n
-        buf = jnp.where(active, buf.at[top % stack].set(tp[k]), buf)
+        # scalar selects into in-place updates: a select of two whole buffers copies the stack
+        slot = top % stack
+        buf = buf.at[slot].set(jnp.where(active, tp[k], buf[slot]))
         top = top + active.astype(jnp.int32)
 
         def cond(c):
@@ -170,9 +172,8 @@ def rainflow_histogram(x: Float[Array, " L"], valid: Bool[Array, " L"], edges: F
             yr = jnp.abs(buf[(top - 2) % stack] - buf[(top - 3) % stack])
             half = size == 3
             hist = add(hist, yr, jnp.where(half, 0.5, 1.0))
-            last = buf[(top - 1) % stack]
-            buf_full = buf.at[(top - 3) % stack].set(last)
-            buf = jnp.where(half, buf, buf_full)
+            i3 = (top - 3) % stack
+            buf = buf.at[i3].set(jnp.where(half, buf[i3], buf[(top - 1) % stack]))
             base = jnp.where(half, base + 1, base)
             top = jnp.where(half, top, top - 2)
             return buf, base, top, hist
@@ -294,9 +295,32 @@ def magnet_temperature(temp_fluid_k, temp_ambient_k, coil_power_w, dt_s: float, 
 
 
 def excess_integral(temp_k, valid, grid_k, dt_s: float):
-    """∫⟨T − T0⟩ dt over the valid samples for each T0 of ``grid_k`` ``(G,)`` [K s]."""
-    g = jnp.asarray(grid_k, temp_k.dtype)
-    return dt_s * jnp.sum(jnp.where(valid[:, None], jnp.maximum(temp_k[:, None] - g[None, :], 0.0), 0.0), axis=0)
+    r"""∫⟨T − T0⟩ dt over the valid samples for each T0 of the uniform grid ``grid_k`` ``(G,)`` [K s].
+
+    One pass over the samples instead of one per threshold: each valid sample above g_0 falls in
+    the interval b with g_b ≤ T < g_{b+1} (the last one open above); with the count C_b and the
+    sum R_b of T − g_b of its samples, F(g_j) = Δt Σ_{b≥j} [R_b + (b − j) Δg C_b]
+    = Δt [Σ_{b≥j} R_b + Δg Σ_{i>j} Σ_{b≥i} C_b], sums of non-negative terms (no cancellation).
+    """
+    g = np.asarray(grid_k, np.float64)
+    step = np.diff(g)
+    if g.ndim != 1 or len(g) < 2 or not np.allclose(step, step[0], rtol=1e-9, atol=0.0) or step[0] <= 0:
+        raise ValueError(f"excess_integral needs a uniform increasing grid of >= 2 thresholds, got {tuple(grid_k)}")
+    n_g, g0, d = len(g), float(g[0]), float(step[0])
+    dtype = temp_k.dtype
+    b = jnp.clip(jnp.floor((temp_k - g0) / d), -1, n_g - 1).astype(jnp.int32)
+    inside = valid & (b >= 0)
+    slot = jnp.where(inside, b, n_g)  # the extra slot n_g collects what is not counted
+    rem = jnp.where(inside, temp_k - (g0 + d * b.astype(dtype)), 0.0)
+    counts = jnp.zeros((n_g + 1,), dtype).at[slot].add(inside.astype(dtype))[:n_g]
+    rems = jnp.zeros((n_g + 1,), dtype).at[slot].add(rem)[:n_g]
+
+    def suffix(x):
+        return jnp.cumsum(x[::-1])[::-1]
+
+    above = suffix(counts)  # samples at or above g_j
+    tail = jnp.concatenate([suffix(above)[1:], jnp.zeros((1,), dtype)])  # Σ_{i>j} above_i
+    return dt_s * (suffix(rems) + d * tail)
 
 
 # ----------------------------------------------------------------------------------------------
