@@ -27,8 +27,8 @@ carries the load and the current), per aircraft where they do not (gusts).
   aircraft, 461 → 836 ms, measured on an idle 2-core CPU).
 - **Magnet temperature** `magnet_temperature` (docs/model.md §3.2): C dT/dt = (T_f − T)/R_f +
   (T_a − T)/R_a + R_coil(T) i², written T_eq = w_f T_f + (1 − w_f) T_a + R_th P, dT/dt =
-  (T_eq − T)/τ and integrated exactly per sample (inputs held over a sample) as a linear
-  recurrence by `lax.associative_scan`; it starts at the ground ambient temperature. The
+  (T_eq − T)/τ and integrated exactly per sample (inputs held over a sample) by a sequential
+  `lax.scan`; it starts at the ground ambient temperature. The
   irreversible law needs ∫⟨T − T0⟩ dt, stored on a grid of thresholds `MAGNET_T0_GRID_K` (the
   integral is convex and piecewise smooth in T0: the fault model interpolates).
 - **Gust excess** `exceedance_excess` (docs/model.md §3.3): Σ over the exceedances of the gust
@@ -269,17 +269,6 @@ def spring_cycles(cur: dict, valid: Bool[Array, " N"], block: int = BLOCK_SAMPLE
 # Magnet temperature
 
 
-def linear_recurrence(a, b, y0):
-    """y_{k+1} = a_k y_k + b_k from y_0, all k at once (`lax.associative_scan`); returns y_0..y_{N-1}."""
-
-    def combine(p, q):
-        return p[0] * q[0], q[0] * p[1] + q[1]
-
-    aa, bb = jax.lax.associative_scan(combine, (a, b))
-    y = aa * y0 + bb  # y_1 .. y_N
-    return jnp.concatenate([jnp.reshape(y0, (1,)), y[:-1]])
-
-
 def magnet_temperature(temp_fluid_k, temp_ambient_k, coil_power_w, dt_s: float, t0_k,
                        k: UsageConstants = CONSTANTS):
     r"""Magnet temperature along the flight T_m ``(N,)`` [K] (module doc), from T_m(0) = ``t0_k``.
@@ -290,8 +279,13 @@ def magnet_temperature(temp_fluid_k, temp_ambient_k, coil_power_w, dt_s: float, 
     t_eq = k.magnet_fluid_share * temp_fluid_k + (1.0 - k.magnet_fluid_share) * temp_ambient_k \
         + k.magnet_r_th_k_per_w * coil_power_w
     e = math.exp(-dt_s / k.magnet_tau_s)
-    a = jnp.full_like(t_eq, e)
-    return linear_recurrence(a, (1.0 - e) * t_eq, jnp.asarray(t0_k, t_eq.dtype))
+
+    # A sequential scan: under the campaign's vmap over aircraft and actuators an associative scan
+    # of the same recurrence cost ~15 x more (its log-depth passes over the whole track).
+    def body(temp, te):
+        return te + (temp - te) * e, temp
+
+    return jax.lax.scan(body, jnp.asarray(t0_k, t_eq.dtype), t_eq)[1]
 
 
 def excess_integral(temp_k, valid, grid_k, dt_s: float):
