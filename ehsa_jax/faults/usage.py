@@ -23,8 +23,9 @@ carries the load and the current), per aircraft where they do not (gusts).
   inside a block smaller than the block's range are dropped. Measured against an exact rainflow of
   the full current sequence of two 5-h flights: Σ n ΔM³ (the crack damage) −0.5 and −0.6 %, the
   count of cycles above 0.2 mA −10 % (small cycles only); tests/test_faults.py bounds it on a 2-h
-  flight. Cost: the spring group adds 0.38 s to the usage phase of a 5-h flight (float32, one
-  aircraft, 461 → 836 ms, measured on an idle 2-core CPU).
+  flight. Cost: the spring group adds ≈ 4 s to the ≈ 14 s usage phase of a chunk of the paper's
+  healthy campaign (10 aircraft × 10 flights of 5 h, float32, 2 CPU devices; docs/design.md
+  "Scale").
 - **Magnet temperature** `magnet_temperature` (docs/model.md §3.2): C dT/dt = (T_f − T)/R_f +
   (T_a − T)/R_a + R_coil(T) i², written T_eq = w_f T_f + (1 − w_f) T_a + R_th P, dT/dt =
   (T_eq − T)/τ and integrated exactly per sample (inputs held over a sample) by a sequential
