@@ -282,7 +282,7 @@ def magnet_temperature(temp_fluid_k, temp_ambient_k, coil_power_w, dt_s: float, 
     e = math.exp(-dt_s / k.magnet_tau_s)
 
     # A sequential scan: under the campaign's vmap over aircraft and actuators an associative scan
-    # of the same recurrence cost ~15 x more (its log-depth passes over the whole track).
+    # of the same recurrence cost ~1.7 x as much (its log-depth passes over the whole track).
     def body(temp, te):
         return te + (temp - te) * e, temp
 

@@ -186,7 +186,8 @@ def sum_pulses(t_s: Float[Array, " T"], events: CommandEvents, edge_fraction: fl
     the front in their order and a loop runs over their number, so the sum is the one over every
     slot term by term (an inactive slot adds exactly zero). A window's events come from the usage
     samples that can overlap it, about 280 slots of which a few percent are active: evaluating
-    every slot on every tick made the random commands ~80 % of a window's input generation.
+    every slot on every tick made the random commands ~80 % of a window's input generation. The
+    loop's trip count is traced (a while loop): forward-mode differentiable only.
     """
     flat = jax.tree.map(lambda a: a.reshape(-1), events)
     live = flat.active & (flat.amplitude_m != 0.0)
