@@ -67,6 +67,9 @@ class PHMSettings:
     - ``correct``: condition correction of the indicators (default true).
     - ``classifier_width`` (10), ``classifier_depth`` (1): the MLP.
     - ``features``: ``{mode: indicator}`` to fix a mode's indicator instead of selecting it.
+    - ``prognosis``: ``{mode: {setting: value}}``, a fault case's
+      `ehsa_jax.prognosis.fleet.PrognosisConfig` settings where they differ from its defaults
+      (e.g. ``[phm.prognosis.crack]`` ``alignment = "end_of_life"``).
     """
 
     n_baseline: int | None = None
@@ -80,6 +83,11 @@ class PHMSettings:
     classifier_width: int = 10
     classifier_depth: int = 1
     features: tuple[tuple[str, str], ...] = ()
+    prognosis: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
+
+    def prognosis_of(self, mode: str) -> dict:
+        """The ``PrognosisConfig`` settings of one fault case (empty: the defaults)."""
+        return {k: v for k, v in dict(self.prognosis).get(mode, ())}
 
 
 _PHM_KEYS = {f.name for f in dataclasses.fields(PHMSettings)}
@@ -100,6 +108,8 @@ def parse_phm(table: dict | None) -> PHMSettings:
         if not isinstance(f, dict) or any(k not in MODES for k in f):
             raise ConfigError(f"phm.features must map fault modes {list(MODES)} to indicators, got {f!r}")
         table["features"] = tuple(sorted(f.items()))
+    if "prognosis" in table:
+        table["prognosis"] = _parse_prognosis(table["prognosis"])
     s = PHMSettings(**table)
     if not isinstance(s.joint, bool):
         raise ConfigError(f"phm.joint = {s.joint!r}; allowed: true or false")
@@ -110,6 +120,27 @@ def parse_phm(table: dict | None) -> PHMSettings:
     if s.window is not None and (not isinstance(s.window, int) or s.window < 2):
         raise ConfigError(f"phm.window = {s.window!r}; allowed: an integer >= 2")
     return s
+
+
+def _parse_prognosis(table) -> tuple:
+    """``phm.prognosis``: per fault mode, `PrognosisConfig` settings, each checked by building the config."""
+    from .prognosis.fleet import PrognosisConfig
+
+    if not isinstance(table, dict) or any(k not in MODES or not isinstance(v, dict) for k, v in table.items()):
+        raise ConfigError(f"phm.prognosis must map fault modes {list(MODES)} to tables of settings, got {table!r}")
+    allowed = {f.name for f in dataclasses.fields(PrognosisConfig)}
+    out = []
+    for mode, settings in sorted(table.items()):
+        unknown = sorted(set(settings) - allowed)
+        if unknown:
+            raise ConfigError(f"phm.prognosis.{mode}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()}
+        try:
+            PrognosisConfig(**kw)
+        except ValueError as err:
+            raise ConfigError(f"phm.prognosis.{mode}: {err}") from None
+        out.append((mode, tuple(sorted(kw.items()))))
+    return tuple(out)
 
 
 def load_run_config(path: str | Path):
@@ -435,7 +466,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
         log(f"prognosis: {mode} on {chosen[mode]}")
         try:
             pr, trajs, sign = _prognose(series, detections, m, chosen[mode], tech, nb, phm,
-                                        jax.random.fold_in(k_prog, m))
+                                        jax.random.fold_in(k_prog, m), config=phm.prognosis_of(mode))
             error = None
         except (ValueError, np.linalg.LinAlgError) as err:  # one case's failure is reported, not fatal
             pr, trajs, sign, error = None, [], 1.0, f"{type(err).__name__}: {err}"
@@ -449,6 +480,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
             ph_fh=agg.get("ph_fh", float("nan")), ra_mean=agg.get("ra_mean", float("nan")),
             cra=agg.get("cra", float("nan")), prognosis=prog_json, units=c["units"], direction=sign,
             degradation=sorted({u.metrics.get("family", "trend") for u in pr.units}) if pr is not None else [],
+            prognosis_settings=phm.prognosis_of(mode),
             prognosis_error=error)
         cases[mode]["targets"] = _check_targets(mode, cases[mode])
         prog_results[mode] = (pr, trajs)

@@ -19,7 +19,8 @@ from ehsa_jax.prognosis import fleet as FL
 H = 1.0
 SIGMA = 0.005
 Y_DET = 0.05
-FAST = FL.PrognosisConfig(n_particles=128, sr_max_size=4, sr_max_core_size=4, pred_substeps=2)
+FAST_KW = dict(n_particles=128, sr_max_size=4, sr_max_core_size=4, pred_substeps=2)
+FAST = FL.PrognosisConfig(**FAST_KW)
 
 
 def synth(seed=0, n_units=3, sigma=SIGMA, y_det=Y_DET, dt=1.0):
@@ -64,6 +65,31 @@ def test_tree_trend_matches_the_interpreter():
     th = jnp.asarray([0.5, 2.0, 0.25])
     np.testing.assert_allclose(np.asarray(FL.TreeTrend(e, 10.0, offset=True)(t, th)),
                                0.5 * np.exp(2.0 * np.asarray(t) / 10.0) + 0.25, rtol=1e-13)
+
+
+def test_tree_trend_shift_moves_the_time_axis():
+    # g(t; θ, δ) = f((t + δ) / T; θ): the shift comes after the expression's constants, before the offset
+    e = ("mul", ("c",), ("pow", ("t",), ("c",)))
+    t = np.linspace(0.0, 50.0, 11)
+    th = jnp.asarray([0.5, 2.5, 7.0, 0.25])
+    g = FL.TreeTrend(e, 10.0, offset=True, shift=True)
+    assert g.n_params == 4
+    np.testing.assert_allclose(np.asarray(g(jnp.asarray(t), th)), 0.5 * ((t + 7.0) / 10.0) ** 2.5 + 0.25, rtol=1e-13)
+    # a shift is not a scale for a power of t: the slope at t = 0 is the curve's at t = δ
+    d = jax.grad(lambda tt: FL.TreeTrend(e, 10.0, shift=True)(tt, th[:3]))(jnp.asarray(0.0))
+    assert float(d) == pytest.approx(0.5 * 2.5 * 0.7 ** 1.5 / 10.0, rel=1e-12)
+
+
+def test_end_of_life_axis_ends_every_life_at_the_longest(trajs):
+    data, L, life = FL._eol_aligned(trajs)
+    np.testing.assert_allclose(life, [tr.t_eol_fh - tr.t_detect_fh for tr in trajs], rtol=1e-14)
+    assert L == pytest.approx(max(life))
+    for (tau, y), tr, l in zip(data, trajs, life):
+        keep = (tr.t_fh >= tr.t_detect_fh) & (tr.t_fh <= tr.t_eol_fh)
+        np.testing.assert_allclose(tau, tr.t_fh[keep] - tr.t_eol_fh + L, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(y, tr.y[keep])
+        assert tau[0] == pytest.approx(L - l, abs=1.0) and tau[-1] <= L
+    assert min(float(tau[0]) for tau, _ in data) < 1.0  # the longest life starts at 0 (to one sampling interval)
 
 
 def test_hazard_zone_at_the_generating_failure_level(trajs):
@@ -165,6 +191,25 @@ def test_bad_input_names_the_field(trajs):
         FL.PrognosisConfig(n_particles=0)
     with pytest.raises(ValueError, match=r"PrognosisConfig: resampling"):
         FL.PrognosisConfig(resampling="bogus")
+    with pytest.raises(ValueError, match=r"PrognosisConfig: alignment must be one of \('detection', 'end_of_life'\), got 'onset'"):
+        FL.PrognosisConfig(alignment="onset")
+
+
+@pytest.mark.slow
+def test_end_of_life_alignment_predicts_the_rul(trajs):
+    # the trend on the common end-of-life axis, each unit's place on it (the shift δ) tuned by the RLS
+    res = FL.prognose_case(trajs, jax.random.key(3), FL.PrognosisConfig(**{**FAST_KW, "alignment": "end_of_life"}))
+    assert len(res.units) == 3
+    for u in res.units:
+        assert "(t + " in u.expression  # the expression prints its shift
+        assert u.metrics["ra_mean"] > 0.7, (u.unit, u.expression, u.metrics)
+        assert u.metrics["alpha_lambda"][-1] == 1.0, (u.unit, u.expression, u.metrics)
+        # late in life within a quarter of the RUL at detection: this fleet's rates scatter by ±20 %,
+        # so its paths fan out on the end-of-life axis; the detection axis does better here (< 0.1,
+        # test_predicted_rul_converges_to_the_truth) and this one measured 0.18 for unit 10
+        late = u.rul_true < 0.5 * u.rul_true[0]
+        err = np.abs(u.rul_mean[late] - u.rul_true[late]) / u.rul_true[0]
+        assert np.median(err) < 0.25, (u.unit, err)
 
 
 @pytest.mark.slow

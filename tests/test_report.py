@@ -15,6 +15,9 @@ from ehsa_jax.faults.config import MODES
     ({"technique": "voting"}, "phm.technique"),
     ({"n_baseline": 3}, "n_baseline"),
     ({"features": {"corrosion": "gain_m_a"}}, "phm.features"),
+    ({"prognosis": {"corrosion": {"n_particles": 100}}}, r"phm.prognosis must map fault modes"),
+    ({"prognosis": {"crack": {"particles": 100}}}, r"phm.prognosis.crack: unknown key\(s\) \['particles'\]"),
+    ({"prognosis": {"crack": {"alignment": "onset"}}}, r"phm.prognosis.crack: PrognosisConfig: alignment must be one of"),
 ])
 def test_bad_phm_settings_are_refused(table, match):
     with pytest.raises(ConfigError, match=match):
@@ -22,8 +25,12 @@ def test_bad_phm_settings_are_refused(table, match):
 
 
 def test_phm_settings_defaults_and_baseline_from_the_onset():
-    s = R.parse_phm({"window": 5, "band_persistence": [2, 3], "features": {"crack": "sine_gain_m_a"}})
+    s = R.parse_phm({"window": 5, "band_persistence": [2, 3], "features": {"crack": "sine_gain_m_a"},
+                     "prognosis": {"crack": {"alignment": "end_of_life", "lambdas": [0.5, 0.9]}}})
     assert s.window == 5 and s.band_persistence == (2, 3) and dict(s.features) == {"crack": "sine_gain_m_a"}
+    assert s.prognosis_of("crack") == {"alignment": "end_of_life", "lambdas": (0.5, 0.9)}
+    assert s.prognosis_of("backlash") == {}
+    hash(s)  # settings stay hashable
     cfg, _, phm, digest = R.load_run_config("paper")
     assert R._n_baseline(cfg, phm) == 100 and len(digest) == 16  # onset >= flight 50: 2 check points per flight
 

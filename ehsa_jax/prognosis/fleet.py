@@ -7,6 +7,15 @@ For every faulty actuator u of a fault case that was detected, :func:`prognose_c
    knows), and for a training trajectory its detection too (its true onset when it was never
    detected). Aligning on detection puts the units at about the same feature level at τ = 0,
    which is what the shared degradation model has to describe from there on.
+   ``alignment = "end_of_life"`` puts the training lives instead on one end-of-life axis
+   (:func:`_eol_aligned`: every life ends at τ = L) and gives the predicted unit a time shift δ,
+   its place on that axis at detection, tuned by the RLS with the rest of θ:
+   $y = g(\tau + \delta; \theta)$ with no vertical offset. Where the units run down one path and
+   differ mostly in where a noisy detector caught them, as a crack under the Paris law (its rate a
+   function of its size), the expression is then not anchored at each unit's detection: a power
+   of τ from detection has zero slope there, whatever the unit's level. Where the units' rates
+   differ, their paths fan out on that axis and the detection axis does better
+   (docs/design.md, "Prognosis on the fleet", has the measured comparison).
 2. **Degradation model.** Symbolic regression (:func:`ehsa_jax.degradation.symbolic_regression`)
    of y(τ) on each *other* trajectory alone, over $0 \le \tau \le t_{EoL} - t_{ref}$ (run-to-failure
    training data, truth allowed; at most ``sr_max_points`` points, evenly subsampled). The union of
@@ -116,6 +125,7 @@ class Trajectory(NamedTuple):
 
 
 DEGRADATION_FAMILIES = ("auto", "trend", "jump")
+ALIGNMENTS = ("detection", "end_of_life")
 
 
 def _field(default, doc):
@@ -194,6 +204,7 @@ class PrognosisConfig(eqx.Module):
     point: str = _field("median", "point prediction")
     min_train: int = _field(2, "fewest training trajectories")
     degradation: str = _field("auto", "degradation family: auto, trend or jump")
+    alignment: str = _field("detection", "trend time axis: detection or end_of_life")
     jump_sigma: float = _field(6.0, "a jump exceeds this many noise sigmas")
     jump_min_frac: float = _field(0.1, "a jump exceeds this fraction of the feature at failure")
     jump_share: float = _field(0.5, "auto: jumps carry at least this share of the rise")
@@ -238,6 +249,7 @@ class PrognosisConfig(eqx.Module):
         need("cra_weights", self.cra_weights in ("uniform", "linear"), "'uniform' or 'linear'")
         need("point", self.point in ("mean", "median"), "'mean' or 'median'")
         need("degradation", self.degradation in DEGRADATION_FAMILIES, f"one of {DEGRADATION_FAMILIES}")
+        need("alignment", self.alignment in ALIGNMENTS, f"one of {ALIGNMENTS}")
         need("jump_sigma", fin(self.jump_sigma) and self.jump_sigma > 0.0, "finite and > 0")
         need("jump_min_frac", fin(self.jump_min_frac) and self.jump_min_frac >= 0.0, "finite and >= 0")
         need("jump_share", fin(self.jump_share) and 0.0 <= self.jump_share <= 1.0, "in [0, 1]")
@@ -308,21 +320,27 @@ class TreeTrend:
     the interpreter's conventions (``pow(a, b)`` = $a^b$ for a > 0, 0 for a = 0 < b, NaN
     otherwise; constants in left-to-right order), but only the expression's own operations are
     traced: the particle filter's inner loop then costs a few operations per particle instead of
-    every opcode's branch at every token. Hashable (a static field); ``offset`` appends an
-    additive constant θ[-1].
+    every opcode's branch at every token. Hashable (a static field). ``shift`` appends a time
+    shift δ [FH] after the expression's constants, $g(t; \theta, \delta) = f((t + \delta) / t_{scale}; \theta)$;
+    ``offset`` appends an additive constant θ[-1].
     """
 
     tree: tuple
     t_scale: float
     offset: bool = False
+    shift: bool = False
 
     @property
     def n_params(self) -> int:
-        return DG.n_constants(self.tree) + int(self.offset)
+        return DG.n_constants(self.tree) + int(self.shift) + int(self.offset)
 
     def __call__(self, t, theta):
-        s = jnp.asarray(t, theta.dtype) / self.t_scale
-        it = iter(range(DG.n_constants(self.tree)))
+        nc = DG.n_constants(self.tree)
+        t = jnp.asarray(t, theta.dtype)
+        if self.shift:
+            t = t + theta[nc]
+        s = t / self.t_scale
+        it = iter(range(nc))
 
         def rec(e):
             op = e[0]
@@ -489,8 +507,21 @@ def _sr_fronts(train: Sequence[Trajectory], key, config: PrognosisConfig, fold: 
     return out
 
 
+def _eol_aligned(train: Sequence[Trajectory]):
+    r"""The training trajectories on one end-of-life time axis: $(\tau_j, y_j)$ with
+    $\tau = t - t_{EoL,j} + L$ between each reference instant and end of life, and
+    $L = \max_j (t_{EoL,j} - t_{ref,j})$ [FH], so every life ends at τ = L and the longest starts at 0."""
+    life = np.array([float(tr.t_eol_fh) - _reference_time(tr) for tr in train])
+    L = float(np.max(life))
+    data = []
+    for tr, l in zip(train, life):
+        tau, y = _aligned(tr)
+        data.append((tau + (L - l), y))
+    return data, L, life
+
+
 def _select_structure(fronts: Sequence, train: Sequence[Trajectory], key, n_iter: int, n_restarts: int,
-                      tolerance: float = 1.5) -> _Structure:
+                      tolerance: float = 1.5, alignment: str = "detection") -> _Structure:
     r"""The degradation model's structure: the expression that best describes every training
     trajectory *with its own constants*.
 
@@ -499,7 +530,8 @@ def _select_structure(fronts: Sequence, train: Sequence[Trajectory], key, n_iter
     ``n_restarts − 1`` perturbations of them and one N(0, 1) start) on each training trajectory,
     on the common scaled time τ / max τ; the Pareto front of the summed MSE $\sum_j \mathrm{MSE}_j$
     against complexity is formed and PySR's "best" rule picks the model
-    (:func:`ehsa_jax.degradation.select_best`). A symbolic regression of the pooled points would
+    (:func:`ehsa_jax.degradation.select_best`). ``alignment``: the common time axis of the fits,
+    "detection" (τ = t − t_ref) or "end_of_life" (:func:`_eol_aligned`; t_scale is then L). A symbolic regression of the pooled points would
     instead let the between-unit spread dominate the error and favour shapes with too few tunable
     constants (c₀ + c₁ e^{s}, whose rate is fixed by the time scale), while the RLS later tunes the
     constants per unit, which is what this criterion scores.
@@ -520,8 +552,11 @@ def _select_structure(fronts: Sequence, train: Sequence[Trajectory], key, n_iter
         c0[i, : m.consts.shape[0]] = np.asarray(m.consts, float)
     depth = max(DG._stack_depth(p) for p in progs)
     dtype = default_float()
-    data = [_aligned(tr) for tr in train]
-    t_scale = float(max(np.max(tau) for tau, _ in data))
+    if alignment == "end_of_life":
+        data, t_scale, _ = _eol_aligned(train)
+    else:
+        data = [_aligned(tr) for tr in train]
+        t_scale = float(max(np.max(tau) for tau, _ in data))
     consts = np.zeros((len(train), len(cands), n_c))
     losses = np.zeros((len(train), len(cands)))
     for j, (tau, y) in enumerate(data):
@@ -880,17 +915,26 @@ def degradation_family(train: Sequence[Trajectory], zone: HazardZone, config: Pr
 def _prognose_trend(train, fronts, tau, yk, n_valid, hz, spacing, k_sel, k_pf, k_pred, dt, n_steps, config):
     """Steps 2 and 4–6 of the module docstring: SR trend, RLS, filter, prediction at every row."""
     dtype = default_float()
-    st = _select_structure(fronts, train, k_sel, config.sr_n_iter, config.sr_n_restarts)
+    eol = config.alignment == "end_of_life"
+    st = _select_structure(fronts, train, k_sel, config.sr_n_iter, config.sr_n_restarts, alignment=config.alignment)
     sigma_y = config.measurement_noise if config.measurement_noise is not None else _noise_std(train)
     sigma_y = max(sigma_y, 1e-12)
-    offset = not _has_offset(st.tree)
-    g = TreeTrend(st.tree, st.t_scale, offset=False)
-    f = TreeTrend(st.tree, st.t_scale, offset=offset)
+    offset = not eol and not _has_offset(st.tree)
+    g = TreeTrend(st.tree, st.t_scale, offset=False, shift=eol)
+    f = TreeTrend(st.tree, st.t_scale, offset=offset, shift=eol)
     # the prior: the training units' mean constants, their spread (at least rls_prior_rel of the mean)
     th_sr = st.consts.mean(axis=0)
     spread = st.consts.std(axis=0, ddof=1) if st.consts.shape[0] > 1 else np.zeros_like(th_sr)
-    p = th_sr.size
     std_sr = np.maximum(spread, config.rls_prior_rel * np.abs(th_sr))
+    if eol:
+        # the unit's place on the common axis at its detection, δ = L − (its life after detection):
+        # the training units' own places, their spread at least rls_prior_rel of the mean life
+        _, L, life = _eol_aligned(train)
+        d_j = L - life
+        d_std = float(np.std(d_j, ddof=1)) if d_j.size > 1 else 0.0
+        th_sr = np.append(th_sr, float(np.mean(d_j)))
+        std_sr = np.append(std_sr, max(d_std, config.rls_prior_rel * float(np.mean(life))))
+    p = th_sr.size
     if offset:
         th0 = np.append(th_sr, yk[0] - float(g(jnp.asarray(0.0, dtype), jnp.asarray(th_sr, dtype))))
         std0 = np.append(std_sr, 3.0 * sigma_y + config.rls_prior_rel * abs(th0[-1]))
@@ -914,7 +958,9 @@ def _prognose_trend(train, fronts, tau, yk, n_valid, hz, spacing, k_sel, k_pf, k
     states, x_mean = _filter_scan(pf, k_pf, jnp.asarray(tau, dtype), jnp.asarray(yk, dtype), th_tr, jnp.asarray(n_valid))
     pred = tuple(np.asarray(a, float)
                  for a in _predict_rows(model, k_pred, states, th_tr, jnp.asarray(chol, dtype), hz, dt, n_steps))
-    expression = DG.tree_to_string(st.tree, th_sr, t_name=f"(t/{st.t_scale:.6g})")
+    nc = DG.n_constants(st.tree)
+    t_name = f"((t + {th_sr[nc]:.4g})/{st.t_scale:.6g})" if eol else f"(t/{st.t_scale:.6g})"
+    expression = DG.tree_to_string(st.tree, th_sr[:nc], t_name=t_name)
     return expression, sigma_y, theta, x_mean, pred
 
 
