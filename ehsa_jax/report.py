@@ -578,6 +578,10 @@ def results_markdown(r: dict) -> str:
     models = [f"{mode}: {', '.join(c.get('degradation') or ['none'])}" for mode, c in r["cases"].items()]
     lines += ["", "Degradation model (trend: symbolic regression + RLS; jump: compound Poisson, "
               "docs/design.md): " + "; ".join(models) + "."]
+    own = [f"{mode}: " + ", ".join(f"{k} = {v}" for k, v in c["prognosis_settings"].items())
+           for mode, c in r["cases"].items() if c.get("prognosis_settings")]
+    if own:
+        lines += ["", "Prognosis settings other than the defaults ([phm.prognosis]): " + "; ".join(own) + "."]
     variants = next((c["prognosis"]["variants"] for c in r["cases"].values()
                      if isinstance(c.get("prognosis"), dict) and c["prognosis"].get("variants")), None)
     if variants is not None:

@@ -53,6 +53,10 @@ def test_markdown_marks_met_and_missed_targets():
     md = R.results_markdown(r)
     line = next(ln for ln in md.splitlines() if ln.startswith("Prognostic metrics"))
     assert "on the median of the predicted RUL" in line and "α = 0.1 (from then on)" in line
+    assert "Prognosis settings other than the defaults" not in md
+    case["prognosis_settings"] = {"alignment": "end_of_life"}
+    md = R.results_markdown(r)
+    assert "Prognosis settings other than the defaults ([phm.prognosis]): crack: alignment = end_of_life." in md
 
 
 @pytest.mark.slow
