@@ -15,7 +15,7 @@ For every faulty actuator u of a fault case that was detected, :func:`prognose_c
    function of its size), the expression is then not anchored at each unit's detection: a power
    of τ from detection has zero slope there, whatever the unit's level. Where the units' rates
    differ, their paths fan out on that axis and the detection axis does better
-   (docs/design.md, "Prognosis on the fleet", has the measured comparison).
+   (docs/design.md, "The end-to-end run", step 6, has the measured comparison).
 2. **Degradation model.** Symbolic regression (:func:`ehsa_jax.degradation.symbolic_regression`)
    of y(τ) on each *other* trajectory alone, over $0 \le \tau \le t_{EoL} - t_{ref}$ (run-to-failure
    training data, truth allowed; at most ``sr_max_points`` points, evenly subsampled). The union of
@@ -531,8 +531,8 @@ def _select_structure(fronts: Sequence, train: Sequence[Trajectory], key, n_iter
     on the common scaled time τ / max τ; the Pareto front of the summed MSE $\sum_j \mathrm{MSE}_j$
     against complexity is formed and PySR's "best" rule picks the model
     (:func:`ehsa_jax.degradation.select_best`). ``alignment``: the common time axis of the fits,
-    "detection" (τ = t − t_ref) or "end_of_life" (:func:`_eol_aligned`; t_scale is then L). A symbolic regression of the pooled points would
-    instead let the between-unit spread dominate the error and favour shapes with too few tunable
+    "detection" (τ = t − t_ref) or "end_of_life" (:func:`_eol_aligned`; t_scale is then L).
+    A symbolic regression of the pooled points would instead let the between-unit spread dominate the error and favour shapes with too few tunable
     constants (c₀ + c₁ e^{s}, whose rate is fixed by the time scale), while the RLS later tunes the
     constants per unit, which is what this criterion scores.
     """
