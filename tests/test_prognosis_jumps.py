@@ -139,7 +139,6 @@ def test_auto_family_chooses_jumps_only_for_jump_growth():
         PF.PrognosisConfig(degradation="poisson")
 
 
-@pytest.mark.slow
 def test_jump_prognosis_of_a_synthetic_jump_fleet_is_calibrated():
     """Leave-one-out on 12 lives that grow by jumps: at detection, the 90 % RUL interval holds the
     true RUL of about 9 units in 10, and the mean RUL is the truth's within the waiting time's scatter

@@ -326,7 +326,6 @@ def test_record_selected_channels(params, getkey):
                           np.asarray(full.signals["lvdt"][:, 0] - full.signals["lvdt"][:, 1]))
 
 
-@pytest.mark.slow
 def test_adaptive_diffrax_solver_agrees_with_reference(quiet, getkey):
     cmd, _ = R.step_command(quiet, 1e-3, duration_s=0.04, t_step=0.005)
     inp = R.command_inputs(quiet, cmd)
@@ -360,7 +359,6 @@ def _central_fd(loss, theta, rel=1e-4):
     return np.array([float(v) for v in out])
 
 
-@pytest.mark.slow
 def test_gradient_through_simulate_ideal_and_straight_through(quiet):
     # With ideal converters the closed loop is smooth: the derivative matches central differences.
     # With the quantised default, the straight-through derivative is that of the same loop along
