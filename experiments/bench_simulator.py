@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):  # before JAX starts
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
 import json
 import resource
@@ -105,6 +106,31 @@ def ceiling(params, batch, duration_s, repeats):
     return duration_s * batch / t
 
 
+_BASELINE_CHILD = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import bench_simulator as B
+import jax.numpy as jnp
+from ehsa_jax.config import load_pair
+params = load_pair(dtype=jnp.float32)
+for b, d, reps in json.loads(sys.argv[2]):
+    print(json.dumps([b, B.rtf(params, b, d, reps)[0]]), flush=True)
+"""
+
+
+def thunk_by_thunk(jobs) -> dict[int, float]:
+    """RTF of ``jobs`` ``[(batch, duration_s, repeats)]`` in a child process without the package's
+    small-loop hoisting (`ehsa_jax.xla_flags`; ``EHSA_JAX_XLA_DEFAULTS=0``): XLA's own defaults."""
+    import re
+    import subprocess
+
+    flags = re.sub(r"--xla_backend_extra_options=\S*", "", os.environ.get("XLA_FLAGS", "")).strip()
+    env = dict(os.environ, XLA_FLAGS=flags, EHSA_JAX_XLA_DEFAULTS="0")
+    out = subprocess.run([sys.executable, "-c", _BASELINE_CHILD, os.path.dirname(os.path.abspath(__file__)),
+                          json.dumps(jobs)], env=env, capture_output=True, text=True, check=True)
+    return {b: v for b, v in (json.loads(line) for line in out.stdout.splitlines() if line.startswith("["))}
+
+
 def run(quick: bool = False) -> list[dict]:
     params = load_pair(dtype=jnp.float32)
     dur = 0.5 if quick else 2.0
@@ -117,6 +143,13 @@ def run(quick: bool = False) -> list[dict]:
         comp_all.append(comp)
         name = "rtf_b1" if b == 1 else f"rtf_aggregate_b{b}"
         out.append(_record(name, value, "x real time", batch=b, dtype="float32", solver=sim.SOLVER, dt_s=sim.DT))
+    # The same batches with XLA's default loop handling, for the ratio of the hoisting.
+    jobs = [(b, dur if b < 1000 else dur / 2, reps if b < 1000 else 3) for b in (1, 10, 1000)]
+    for b, base in thunk_by_thunk(jobs).items():
+        name = "rtf_b1" if b == 1 else f"rtf_aggregate_b{b}"
+        ours = next(r["value"] for r in out if r["metric"] == name)
+        out.append(_record(name, ours, "x real time", batch=b, baseline="thunk_by_thunk (XLA default loop handling)",
+                           baseline_value=base, ratio=ours / base))
     value, _ = rtf(params, 1000, dur / 2, 3, record=False)
     out.append(_record("rtf_aggregate_b1000_streaming", value, "x real time", batch=1000,
                        note="record=False: final state only, as when features stream through an accumulator"))

@@ -415,8 +415,11 @@ def test_calibrator_signals_equal_simulate(params):
         cur = batch.current[b] if bool(batch.open_loop[b]) else None
         res = sim.simulate(params, inp, current=cur, converters="ideal", noise=False)
         for c, name in enumerate(RG.CHANNELS):
-            ref = res.signals[name][..., 0] if name == "coil_current" else res.signals[name]
-            assert np.allclose(model[b, :, :, c], np.asarray(ref), rtol=1e-12, atol=1e-18), (data.tests[b], name)
+            ref = np.asarray(res.signals[name][..., 0] if name == "coil_current" else res.signals[name])
+            # Two programs compiled apart round apart (measured <= 4e-14 of a channel's largest value):
+            # the absolute tolerance is in the channel's own scale, not 1e-18 of Pa and m alike.
+            atol = 1e-12 * np.max(np.abs(ref))
+            assert np.allclose(model[b, :, :, c], ref, rtol=1e-12, atol=atol), (data.tests[b], name)
 
 
 def test_batch_helpers_broadcast_stack(params, getkey):

@@ -1,0 +1,72 @@
+r"""XLA options the package sets in ``XLA_FLAGS`` before JAX starts its CPU backend.
+
+**Small-loop hoisting.** XLA:CPU runs a compiled program as a sequence of *thunks*, one per fused
+kernel, each dispatched at a cost of ≈ 60 ns here (docs/design.md "Scale"). A tick of one pair
+is ≈ 835 thunks (78 per Heun substep), so at batch 1 the dispatch, not the arithmetic, sets the
+speed. XLA's ``SmallWhileLoopHoistingPass`` instead compiles a ``while`` loop whose body touches
+fewer bytes than ``xla_cpu_small_while_loop_byte_threshold`` (default 1,024) into *one* kernel,
+with no dispatch inside it; its own limits (≤ 64 kernels over more than 16 elements, ≤ 512 kernels,
+≤ 8,192 fused instructions) keep large loops out, so a batch of hundreds of pairs runs as before.
+The simulator's substep and tick loops touch a few kB per step at batch 1, so the default leaves
+them thunk by thunk; `THRESHOLD_BYTES` (1e9) hoists every loop the pass's limits allow.
+
+Measured (`experiments/bench_simulator.py`, float32, one core, 1 s of the 2 Hz sine): batch 1
+runs ≈ 3.5 × faster (≈ 28 → ≈ 95–100 × real time), batch 10 ≈ 1.8 ×; batch 100–2,000 and the
+campaign's chunks (200–400 pairs per device) are unchanged within the run-to-run spread. The
+results differ from the thunk-by-thunk program by rounding only (the kernels are compiled by the
+same LLVM from the same HLO; float32 pair states agree to ≈ 1e-6 relative).
+
+The option is set once, when `ehsa_jax` is imported, and only if nothing in ``XLA_FLAGS`` names
+it already: a user's own ``xla_cpu_small_while_loop_byte_threshold`` (for example ``=1024``, XLA's
+default) always wins, and ``EHSA_JAX_XLA_DEFAULTS=0`` in the environment leaves ``XLA_FLAGS``
+untouched. It takes effect only if the CPU backend has not started yet (XLA reads ``XLA_FLAGS``
+once, at the first device query or computation), so import `ehsa_jax` before running anything
+with JAX, as the command line does.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from typing import MutableMapping
+
+THRESHOLD_BYTES = 1_000_000_000
+"""``xla_cpu_small_while_loop_byte_threshold`` the package sets [bytes] (module doc)."""
+
+OPT_OUT = "EHSA_JAX_XLA_DEFAULTS"
+"""Environment variable: ``0`` keeps ``XLA_FLAGS`` as the user set it."""
+
+_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+_EXTRA = re.compile(r"--xla_backend_extra_options=(\S*)")
+
+
+def with_loop_hoisting(flags: str, threshold: int = THRESHOLD_BYTES) -> str:
+    """``flags`` (an ``XLA_FLAGS`` string) with the small-loop hoisting threshold added (module doc).
+
+    Unchanged when ``flags`` already names the option; appended to an existing
+    ``--xla_backend_extra_options`` list (comma separated ``key=value``) if there is one, else added
+    as that flag.
+    """
+    if _OPTION in flags:
+        return flags
+    entry = f"{_OPTION}={int(threshold)}"
+    m = _EXTRA.search(flags)
+    if m:
+        value = f"{m.group(1)},{entry}" if m.group(1) else entry
+        return flags[:m.start()] + f"--xla_backend_extra_options={value}" + flags[m.end():]
+    return f"{flags} --xla_backend_extra_options={entry}".strip()
+
+
+def configure(environ: MutableMapping[str, str] | None = None) -> bool:
+    """Set the package's XLA options in ``environ`` (default `os.environ`) unless opted out.
+
+    **Returns:** whether ``XLA_FLAGS`` changed.
+    """
+    env = os.environ if environ is None else environ
+    if env.get(OPT_OUT, "1").strip().lower() in ("0", "false", "no", "off"):
+        return False
+    old = env.get("XLA_FLAGS", "")
+    new = with_loop_hoisting(old)
+    if new != old:
+        env["XLA_FLAGS"] = new
+    return new != old
