@@ -137,14 +137,19 @@ def run(quick: bool = False) -> list[dict]:
     reps = 3 if quick else 5
     out = []
     comp_all = []
+    # Runs of one or ten pairs take 20-50 ms and scatter by +-30 % from call to call on this
+    # virtual machine: 21 repeats for a stable median.
+    def repeats(b):
+        return 21 if b <= 10 else (reps if b < 1000 else 3)
+
     for b in (1, 10, 100, 1000):
         d = dur if b < 1000 else dur / 2
-        value, comp = rtf(params, b, d, reps if b < 1000 else 3)
+        value, comp = rtf(params, b, d, repeats(b))
         comp_all.append(comp)
         name = "rtf_b1" if b == 1 else f"rtf_aggregate_b{b}"
         out.append(_record(name, value, "x real time", batch=b, dtype="float32", solver=sim.SOLVER, dt_s=sim.DT))
     # The same batches with XLA's default loop handling, for the ratio of the hoisting.
-    jobs = [(b, dur if b < 1000 else dur / 2, reps if b < 1000 else 3) for b in (1, 10, 1000)]
+    jobs = [(b, dur if b < 1000 else dur / 2, repeats(b)) for b in (1, 10, 1000)]
     for b, base in thunk_by_thunk(jobs).items():
         name = "rtf_b1" if b == 1 else f"rtf_aggregate_b{b}"
         ours = next(r["value"] for r in out if r["metric"] == name)
