@@ -1,11 +1,12 @@
 """ehsa_jax: a differentiable, vectorized fleet simulator and PHM system for EHSA pairs.
 
 The public names, loaded on first use: ``import ehsa_jax`` imports neither JAX nor any module
-of the package, so that the command line can set the XLA host device count and the compilation
-cache before JAX starts (docs/design.md, "Package layout"). It only adds the package's XLA options
-to ``XLA_FLAGS`` (`ehsa_jax.xla_flags`: small loops compiled into one kernel, ≈ 3.5 × faster for
-one pair), unless ``XLA_FLAGS`` already names them or ``EHSA_JAX_XLA_DEFAULTS=0``. ``ehsa_jax.<name>`` and
-``from ehsa_jax import <name>`` import the module that defines the name, once.
+of the package but `ehsa_jax.xla_flags`, so that the command line can set the XLA host device
+count and the compilation cache before JAX starts (docs/design.md, "Package layout"). That module
+adds the package's XLA options to ``XLA_FLAGS`` (small loops compiled into one kernel: one pair
+simulates ≈ 6 × faster), unless ``XLA_FLAGS`` already names them or ``EHSA_JAX_XLA_DEFAULTS=0``.
+``ehsa_jax.<name>`` and ``from ehsa_jax import <name>`` import the module that defines the name,
+once.
 
 Modules and subpackages (``ehsa_jax.fleet``, ``ehsa_jax.simulate``, ...) are reached as
 attributes too, but are not re-exported names: ``ehsa_jax.simulate`` is the module, whose
