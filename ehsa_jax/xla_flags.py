@@ -65,6 +65,13 @@ def with_loop_hoisting(flags: str, threshold: int = THRESHOLD_BYTES) -> str:
     return f"{flags} --xla_backend_extra_options={entry}".strip()
 
 
+def with_device_count(flags: str, n: int) -> str:
+    """``flags`` with ``--xla_force_host_platform_device_count=n`` added unless it sets a count already."""
+    if "xla_force_host_platform_device_count" in flags:
+        return flags
+    return f"{flags} --xla_force_host_platform_device_count={int(n)}".strip()
+
+
 def configure(environ: MutableMapping[str, str] | None = None) -> bool:
     """Set the package's XLA options in ``environ`` (default `os.environ`) unless opted out.
 

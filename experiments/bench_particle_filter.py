@@ -37,10 +37,10 @@ import os
 import sys
 
 if __name__ == "__main__":  # must precede the jax import
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_force_host_platform_device_count=2").strip()
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+    from ehsa_jax.xla_flags import with_device_count  # imports no JAX
+
+    os.environ["XLA_FLAGS"] = with_device_count(os.environ.get("XLA_FLAGS", ""), 2)
 
 import json
 import statistics

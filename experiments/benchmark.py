@@ -65,11 +65,10 @@ def run_section(name: str, quick: bool, max_load: float = 0.5, wait_s: float = 6
         "import json, sys; sys.path.insert(0, %r); import %s as m\n"
         "for r in m.run(quick=%r): print('@@' + json.dumps(r, default=float), flush=True)\n" % (str(HERE), module, quick)
     )
-    env = dict(os.environ)
-    if "xla_force_host_platform_device_count" not in env.get("XLA_FLAGS", ""):
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
     from ehsa_jax import xla_flags
 
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = xla_flags.with_device_count(env.get("XLA_FLAGS", ""), 2)
     xla_flags.configure(env)  # what the section's process gets when it imports the package
     load_before = wait_for_idle(max_load, wait_s)
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)

@@ -89,3 +89,10 @@ def test_hoisted_simulation_equals_the_thunk_by_thunk_one(tmp_path):
     a, b = np.load(on), np.load(off)
     assert a.shape == b.shape and np.all(np.isfinite(a))
     np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12 * np.max(np.abs(b)))
+
+
+def test_device_count_is_added_only_when_absent():
+    assert XF.with_device_count("", 2) == "--xla_force_host_platform_device_count=2"
+    assert XF.with_device_count("--x=1", 3) == "--x=1 --xla_force_host_platform_device_count=3"
+    mine = "--xla_force_host_platform_device_count=5 --x=1"
+    assert XF.with_device_count(mine, 2) == mine
