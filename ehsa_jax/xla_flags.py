@@ -9,8 +9,8 @@ with no dispatch inside it; its own limits (≤ 64 kernels over more than 16 ele
 ≤ 8,192 fused instructions) keep large loops out, so a batch of hundreds of pairs runs as before.
 The simulator's substep and tick loops touch more than that at batch 1, so XLA's default leaves
 them thunk by thunk. `THRESHOLD_BYTES` = 1e6 hoists all four loops of `simulate_batch` (substeps,
-ticks, the two of the sensor noise) up to batch 10, two of them at batch 100, none at the
-campaign's batches; the particle filter's loops for 1,000 particles, not for 10,000. A hoisted
+ticks, the two of the sensor noise) up to batch 10 and only the two noise loops at batch 100 to
+1,000; the particle filter's loops for 1,000 particles, not for 10,000. A hoisted
 kernel runs serially on one thread, which does not pay for large arrays: at 1e9, which also
 hoists the filter's loops over 10,000–100,000 particles, those ran ≈ 40 % slower.
 
@@ -20,9 +20,9 @@ default in a child process of the same run, medians of three runs): `simulate_ba
 at batch 1,000 0.91 (0.54–1.0, inside the ±50 % that this machine's figures scatter by between
 runs at that size). At 1e9 the campaign's chunks (10 aircraft × 10 flights: usage phase, checks,
 windows) were unchanged within ±10 %. Particle filter (section ``particle_filter``, one run
-each): best case 1.71e8 → 1.93e8 particle-steps/s, 1,000 particles of one unit 2.6e7 → 6.2e7. The results differ from the
-thunk-by-thunk program by rounding only (the same HLO compiled into one kernel; float64 pair
-states agree to ≈ 4e-15 relative).
+each): best case 1.71e8 → 1.93e8 particle-steps/s, 1,000 particles of one unit 2.6e7 → 6.2e7.
+The results differ from the thunk-by-thunk program by rounding only (the same HLO compiled into
+one kernel; float64 pair states agree to ≈ 4e-15 relative).
 
 The option is set once, when `ehsa_jax` is imported, and only if nothing in ``XLA_FLAGS`` names
 it already: a user's own ``xla_cpu_small_while_loop_byte_threshold`` (for example ``=1024``, XLA's
