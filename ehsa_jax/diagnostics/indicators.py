@@ -24,6 +24,15 @@ residual x − x̂(covariates) is the corrected indicator. Fitting per actuator 
 manufacturing spread: every actuator is compared with its own healthy past, not with the fleet.
 `confounder_report` measures what the correction leaves (the correlation of each indicator with the
 true fluid temperature on healthy points, before and after).
+
+**Load correction.** The two LVDTs differ by the elastic deflection of the connections under the
+connection force, F/k_sa with k_sa ≈ 7.7 MN/m (≈ 210 µm on a healthy pair in the check), plus the
+play of a worn rod end; the ground wind changes F from check to check, so |LVDT₁ − LVDT₂| scatters
+by ≈ 7 µm (1σ) between checks of one pair, as much as the play adds at 10 % of the backlash limit.
+ΔP measures the force that deflects the connection, so the `LOAD_CORRECTED` indicators take the
+actuator's ΔP spread (`LOAD_COVARIATE`) as one more covariate. A worn rod end lowers that spread
+(the rod moves through its play unloaded), so the correction does not absorb the fault; it raises
+its residual.
 """
 
 from __future__ import annotations
@@ -45,6 +54,14 @@ CANDIDATES: tuple[str, ...] = (
 
 COVARIATES: tuple[str, ...] = ("t_amb_k", "time_s")
 """Measured operating-condition covariates of the correction (``W`` and ``A`` columns)."""
+
+LOAD_COVARIATE = "dp_std_pa"
+"""The measured load level of a point: the spread of the actuator's own ΔP over the record [Pa]."""
+
+LOAD_CORRECTED: tuple[str, ...] = ("yd_step_abs_m", "yd_ramp_abs_m", "yd_abs_m", "yd_std_m")
+"""Indicators also corrected for `LOAD_COVARIATE`: the LVDT difference holds the elastic deflection
+of the rod-end connections under the load, y₁ − y₂ = F/k_sa + (play), and the ground wind that
+sets F changes from check to check (module doc, "Load correction")."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,18 +240,31 @@ def condition_residuals(s: ActuatorSeries, n_baseline: int, *, correct: bool = T
     """
     if s.n < n_baseline:
         raise ValueError(f"unit {s.unit} actuator {s.actuator}: {s.n} points, fewer than n_baseline = {n_baseline}")
-    xb, cb = s.x[:n_baseline], s.cov[:n_baseline]
+    xb = s.x[:n_baseline]
     mean = xb.mean(axis=0)
     if not correct:
         r = s.x - mean
     else:
-        centre = cb.mean(axis=0)
-        scale = np.where(cb.std(axis=0) > 0, cb.std(axis=0), 1.0)
-        d = _design(cb, centre, scale)
-        reg = ridge * n_baseline * np.diag([0.0] + [1.0] * cb.shape[1])
-        beta = np.linalg.solve(d.T @ d + reg, d.T @ xb)
-        r = s.x - _design(s.cov, centre, scale) @ beta
+        r = np.empty_like(s.x)
+        loaded = np.array([n in LOAD_CORRECTED for n in s.names]) & (LOAD_COVARIATE in s.names)
+        for cols, cov in ((~loaded, s.cov), (loaded, _with_load(s))):
+            if not cols.any():
+                continue
+            cb = cov[:n_baseline]
+            centre = cb.mean(axis=0)
+            scale = np.where(cb.std(axis=0) > 0, cb.std(axis=0), 1.0)
+            d = _design(cb, centre, scale)
+            reg = ridge * n_baseline * np.diag([0.0] + [1.0] * cb.shape[1])
+            beta = np.linalg.solve(d.T @ d + reg, d.T @ xb[:, cols])
+            r[:, cols] = s.x[:, cols] - _design(cov, centre, scale) @ beta
     return r, mean, r[:n_baseline].std(axis=0, ddof=1)
+
+
+def _with_load(s: ActuatorSeries) -> np.ndarray:
+    """The covariates of ``s`` and its `LOAD_COVARIATE` column, ``(N, C + 1)``."""
+    if LOAD_COVARIATE not in s.names:
+        return s.cov
+    return np.concatenate([s.cov, s.x[:, [s.names.index(LOAD_COVARIATE)]]], axis=1)
 
 
 def relative_change_pct(s: ActuatorSeries, n_baseline: int, **kw) -> np.ndarray:
