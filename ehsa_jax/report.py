@@ -494,6 +494,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
         classification_accuracy=cls.get("classification_accuracy"), confusion_matrix=cls.get("confusion_matrix"),
         classification=cls, classification_target=CLASSIFICATION_TARGET,
         selection=table, chosen_features=chosen, confounders=confounders, denoising=denoising,
+        schedules=record_schedules(cfg),
         timings=dict(campaigns_wall_s=timings["campaigns_wall_s"]),
         wall_s=time.perf_counter() - t_start,
     )
@@ -509,6 +510,27 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
     (rep / "results.md").write_text(results_markdown(results))
     log(f"report: {rep / 'results.json'}, {rep / 'results.md'} ({results['wall_s']:.0f} s)")
     return results
+
+
+def record_schedules(cfg) -> dict:
+    """Which flights of each fault campaign fly their records (`ehsa_jax.fleet.campaign`, "Reduced
+    schedule"): ``{name: {modes, check_every, window_every, dense_above_pct}}``. A check every M-th
+    flight spaces the detector's points M flights apart, so a detection waits for up to M flights
+    per point of persistence; docs/design.md gives what that cost on the paper's campaigns."""
+    return {fc.name: dict(modes=list(fc.modes), check_every=int(fc.check_every), window_every=int(fc.window_every),
+                          dense_above_pct=float(fc.dense_above_pct)) for fc in cfg.faults}
+
+
+def _schedule_line(schedules: dict) -> str:
+    parts = []
+    for name, sc in schedules.items():
+        if sc["check_every"] == 1 and sc["window_every"] == 1:
+            parts.append(f"{name}: every flight")
+            continue
+        where = ("the whole life" if sc["dense_above_pct"] >= 100.0
+                 else f"until a fault passes {sc['dense_above_pct']:g} % of critical, then every flight")
+        parts.append(f"{name}: checks every {sc['check_every']}, windows every {sc['window_every']} flights, {where}")
+    return "Record schedules (docs/design.md, what a reduced one costs): " + "; ".join(parts) + "."
 
 
 def seeds_summary(runs: dict[int, dict]) -> dict:
@@ -600,6 +622,8 @@ def results_markdown(r: dict) -> str:
         lines += ["| | " + " | ".join(MODES) + " |", "|---" * (len(MODES) + 1) + "|"]
         for mode, row in zip(MODES, r["confusion_matrix"]):
             lines.append(f"| {mode} | " + " | ".join(str(v) for v in row) + " |")
+    if r.get("schedules"):
+        lines += ["", _schedule_line(r["schedules"])]
     lines += ["", f"Baseline: {r['n_baseline']} check points per actuator. Wall time {r['wall_s']:.0f} s "
               f"(campaigns {r['timings']['campaigns_wall_s']:.0f} s).", ""]
     return "\n".join(lines)
