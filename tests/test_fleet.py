@@ -307,7 +307,7 @@ def test_shipped_configs_are_valid():
         (mode,) = [m for m in fc.spec.modes if m.count]
         assert fc.modes == (mode.name,) and mode.count == 3 and set(mode.aircraft) & set(cfg.test_aircraft)
     back = cfg.faults[-1]
-    assert back.window_every == 40 and back.check_every == 20 and back.dense_above_pct == 100.0
+    assert back.window_every == 40 and back.check_every == 5 and back.dense_above_pct == 100.0
     assert all(not fc.controls and 3 * cfg.chunk_of(fc) * cfg.scenario.windows.count >= 700 for fc in cfg.faults)
     assert cfg.solver == "heun" and cfg.dt_s == 1.0e-4
     assert cfg.scenario.flight.mean_duration_h == 5.0 and cfg.scenario.flight.duration_distribution == "fixed"

@@ -78,11 +78,18 @@ at that phase, not at zero. Measured (configs/paper.toml, 3 aircraft on 2 CPU de
 AMD EPYC host, idle; `experiments/bench_campaign.py --faults`, the first chunk after compiling): a
 chunk of 30 flights 17.6 s sparse against 38.2 s dense for the jet pipe, 17.9 against 35.2 s for
 the demagnetization, 20.3 against 36.0 s for the crack (whose spring-moment rainflow is the
-costliest usage measure). The rod-end campaign's sparse chunk of 200 flights (10 check and 5
-window flights per aircraft) took 36.4 s (median of 3), of which 23.7 s is the usage/fault phase
-alone (the same chunk with no record simulated), against 11.7 s per chunk of 40 (median of 5; 1
-window and 2 check flights per aircraft: record batches of 24 windows and 24 check configurations,
-too small to fill two devices), so 0.18 against 0.29 s per flight.
+costliest usage measure). The rod-end campaign's sparse chunk of 200 flights with checks every
+20th flight (10 check and 5 window flights per aircraft) took 36.4 s (median of 3), of which 23.7 s
+is the usage/fault phase alone (the same chunk with no record simulated), against 11.7 s per chunk
+of 40 (median of 5; 1 window and 2 check flights per aircraft: record batches of 24 windows and 24
+check configurations, too small to fill two devices), so 0.18 against 0.29 s per flight.
+**What it costs the detection**, measured on the rod-end lives of configs/paper.toml (seeds
+20261214/15/16; the first 600 flights flown with a check on every flight, then the same points
+thinned to every M-th flight; mean detection size of the 3 worn rod ends, % of the limit, the
+paper's detector): M = 1: 7.5 / 5.2 / 5.4; M = 5: 8.3 / 7.3 / 8.4; M = 10: 8.9 / 7.8 / 8.2;
+M = 20: 9.9 / 9.0 / 8.9; M = 40: 11.1 / 10.9 / 11.0. A detection needs 5 points in a row past its
+band (3 checked flights), so the points' spacing adds to the delay; the rod-end campaign checks
+every 5th flight.
 The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
