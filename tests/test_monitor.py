@@ -46,26 +46,42 @@ def test_condition_correction_removes_the_temperature_effect(getkey):
 
 
 def test_load_correction_removes_the_connection_deflection_and_keeps_the_play():
-    # |LVDT1 - LVDT2| = elastic deflection F/k_sa + play; the ground wind sets F, dP measures it
+    # |LVDT1 - LVDT2| = elastic deflection F/k + play (k: mount and rod end in series); the ground
+    # wind sets F, dP measures it
     rng = np.random.default_rng(3)
-    n, onset, k_sa, area = 300, 150, 7.7e6, 5.2e-3
+    n, onset, k, area = 300, 150, 7.5e6, 5.2e-3
     dp_std = 2.5e5 * (1.0 + 0.3 * rng.standard_normal(n))  # Pa, from check to check
     play = np.where(np.arange(n) >= onset, 0.2e-6 * (np.arange(n) - onset), 0.0)  # m, grows to 30 um
     noise = 1e-6 * rng.standard_normal(n)
-    yd = 0.5 * area * dp_std / k_sa + play + noise
+    yd = 0.5 * area * dp_std / k + play + noise
     gain = 0.09 + 1e-8 * dp_std + 2e-5 * rng.standard_normal(n)  # follows dP, but is no LVDT difference
     base = _series(rng, n=n)
     size = np.zeros((n, 4))
     size[:, 3] = 100.0 * play / 0.3e-3
-    s = IND.ActuatorSeries(**{**base.__dict__, "x": np.stack([yd, gain, dp_std], 1),
-                              "names": ("yd_std_m", "sine_gain_m_a", "dp_std_pa"),
-                              "truth": IND.Truth(**{**base.truth.__dict__, "size_pct": size, "mode": 3})})
+
+    def series(x, names=("yd_std_m", "sine_gain_m_a", "dp_std_pa")):
+        return IND.ActuatorSeries(**{**base.__dict__, "x": x, "names": names,
+                                     "truth": IND.Truth(**{**base.truth.__dict__, "size_pct": size, "mode": 3})})
+
+    s = series(np.stack([yd, gain, dp_std], 1))
     r, _, sd = IND.condition_residuals(s, 100)
     r0, _, sd0 = IND.condition_residuals(dataclasses.replace(s, names=("yd_raw", "sine_gain_m_a", "dp_std_pa")), 100)
     assert sd0[0] > 20 * sd[0]  # uncorrected, the load scatter (~25 um) hides the play
     assert sd[0] == pytest.approx(1e-6, rel=0.2)  # corrected, the sensor noise is left
     np.testing.assert_allclose(r[onset:, 0], play[onset:], atol=5e-6)  # the play comes through whole
     assert sd[1] == pytest.approx(sd0[1], rel=1e-9) and sd[1] > 1e-4  # the gain is not load-corrected
+    # A worn rod end carries less load (a third less at the limit, the model's checks): the dP spread
+    # and the deflection fall with the play, which the raw difference partly hides; corrected, the
+    # play comes through whole (the correction does not absorb the fault)
+    dp_w = dp_std * (1.0 - play / 0.3e-3 / 3.0)
+    yd_w = 0.5 * area * dp_w / k + play + noise
+    x_w = np.stack([yd_w, gain, dp_w], 1)
+    r_w, _, _ = IND.condition_residuals(series(x_w), 100)
+    raw_w, _, _ = IND.condition_residuals(series(x_w, ("yd_raw", "sine_gain_m_a", "dp_std_pa")), 100)
+    np.testing.assert_allclose(r_w[onset:, 0], play[onset:], atol=5e-6)
+    lost = 0.5 * area * (dp_std - dp_w) / k  # the deflection the worn end no longer shows
+    np.testing.assert_allclose(raw_w[:, 0] - r0[:, 0], -lost, atol=1e-12)
+    assert np.mean(lost[-50:]) > 0.05 * np.mean(play[-50:])  # ≈ 10 % of the play at 10 % of the limit
 
 
 def test_indicators_refuse_what_the_aircraft_cannot_measure():

@@ -25,14 +25,15 @@ manufacturing spread: every actuator is compared with its own healthy past, not 
 `confounder_report` measures what the correction leaves (the correlation of each indicator with the
 true fluid temperature on healthy points, before and after).
 
-**Load correction.** The two LVDTs differ by the elastic deflection of the connections under the
-connection force, F/k_sa with k_sa ≈ 7.7 MN/m (≈ 210 µm on a healthy pair in the check), plus the
-play of a worn rod end; the ground wind changes F from check to check, so |LVDT₁ − LVDT₂| scatters
-by ≈ 7 µm (1σ) between checks of one pair, as much as the play adds at 10 % of the backlash limit.
-ΔP measures the force that deflects the connection, so the `LOAD_CORRECTED` indicators take the
-actuator's ΔP spread (`LOAD_COVARIATE`) as one more covariate. A worn rod end lowers that spread
-(the rod moves through its play unloaded), so the correction does not absorb the fault; it raises
-its residual.
+**Load correction.** The two LVDTs differ by the elastic deflection under the connection force,
+F/k with k the body mount k_mount = 12.5 MN/m in series with the rod-end connection k_sa = 18.7
+MN/m, ≈ 7.5 MN/m (7.7 MN/m fitted on simulated checks; ≈ 210 µm on a healthy pair in the check),
+plus the play of a worn rod end; the ground wind changes F from check to check, so
+|LVDT₁ − LVDT₂| scatters by ≈ 7 µm (1σ) between checks of one pair, as much as the play adds at
+10 % of the backlash limit. ΔP measures the force that deflects the connection, so the
+`LOAD_CORRECTED` indicators take the actuator's ΔP spread (`LOAD_COVARIATE`) as one more
+covariate. A worn rod end lowers that spread (the rod moves through its play unloaded), so the
+correction does not absorb the fault; it raises its residual.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ LOAD_COVARIATE = "dp_std_pa"
 
 LOAD_CORRECTED: tuple[str, ...] = ("yd_step_abs_m", "yd_ramp_abs_m", "yd_abs_m", "yd_std_m")
 """Indicators also corrected for `LOAD_COVARIATE`: the LVDT difference holds the elastic deflection
-of the rod-end connections under the load, y₁ − y₂ = F/k_sa + (play), and the ground wind that
+of the mounts and rod-end connections under the load, y₁ − y₂ = F/k + (play), and the ground wind that
 sets F changes from check to check (module doc, "Load correction")."""
 
 
