@@ -514,22 +514,26 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
 
 def record_schedules(cfg) -> dict:
     """Which flights of each fault campaign fly their records (`ehsa_jax.fleet.campaign`, "Reduced
-    schedule"): ``{name: {modes, check_every, window_every, dense_above_pct}}``. A check every M-th
-    flight spaces the detector's points M flights apart, so a detection waits for up to M flights
-    per point of persistence; docs/design.md gives what that cost on the paper's campaigns."""
+    schedule"): ``{name: {modes, check_every, window_every, dense_above_pct, usage_every}}``. A check
+    every M-th flight spaces the detector's points M flights apart, so a detection waits for up to
+    M flights per point of persistence; ``usage_every`` U > 1: two usage tracks per U flights stand
+    for all of them. docs/design.md gives what each cost on the paper's campaigns."""
     return {fc.name: dict(modes=list(fc.modes), check_every=int(fc.check_every), window_every=int(fc.window_every),
-                          dense_above_pct=float(fc.dense_above_pct)) for fc in cfg.faults}
+                          dense_above_pct=float(fc.dense_above_pct), usage_every=int(fc.usage_every))
+            for fc in cfg.faults}
 
 
 def _schedule_line(schedules: dict) -> str:
     parts = []
     for name, sc in schedules.items():
-        if sc["check_every"] == 1 and sc["window_every"] == 1:
+        usage = sc.get("usage_every", 1)
+        if sc["check_every"] == 1 and sc["window_every"] == 1 and usage == 1:
             parts.append(f"{name}: every flight")
             continue
         where = ("the whole life" if sc["dense_above_pct"] >= 100.0
                  else f"until a fault passes {sc['dense_above_pct']:g} % of critical, then every flight")
-        parts.append(f"{name}: checks every {sc['check_every']}, windows every {sc['window_every']} flights, {where}")
+        tracks = f", usage tracks on 2 of every {usage} flights" if usage > 1 else ""
+        parts.append(f"{name}: checks every {sc['check_every']}, windows every {sc['window_every']} flights{tracks}, {where}")
     return "Record schedules (docs/design.md, what a reduced one costs): " + "; ".join(parts) + "."
 
 

@@ -292,6 +292,15 @@ def _set(doc, path, value):
      r"controls = 'no': expected true or false"),
     ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 8, "chunk": -1}],
      r"chunk = -1 is out of range"),
+    ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 8, "chunk": 6,
+                          "window_every": 6, "usage_every": 3}],
+     r"usage_every = 3: expected 1 or an even number"),
+    ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 8, "chunk": 4,
+                          "window_every": 2, "usage_every": 4}],
+     r"usage_every = 4 must divide faults.campaign\[demag\].window_every = 2"),
+    ("faults.campaign", [{"name": "demag", "modes": ["demagnetization"], "max_flights": 8, "chunk": 4,
+                          "window_every": 8, "usage_every": 8}],
+     r"window_every = 8 must divide faults.campaign\[demag\].chunk = 4"),
 ])
 def test_bad_config_values_raise_clear_errors(path, value, match):
     doc = _set(copy.deepcopy(_doc()), path, value)
@@ -308,6 +317,7 @@ def test_shipped_configs_are_valid():
         assert fc.modes == (mode.name,) and mode.count == 3 and set(mode.aircraft) & set(cfg.test_aircraft)
     back = cfg.faults[-1]
     assert back.window_every == 40 and back.check_every == 5 and back.dense_above_pct == 100.0
+    assert all(fc.usage_every == 1 for fc in cfg.faults)  # every flight its own usage (docs/design.md)
     assert all(not fc.controls and 3 * cfg.chunk_of(fc) * cfg.scenario.windows.count >= 700 for fc in cfg.faults)
     assert cfg.solver == "heun" and cfg.dt_s == 1.0e-4
     assert cfg.scenario.flight.mean_duration_h == 5.0 and cfg.scenario.flight.duration_distribution == "fixed"
@@ -739,6 +749,63 @@ def test_sparse_chunk_generates_only_the_flown_records_and_they_equal_the_full_o
     # the usage/fault phase does not depend on the records flown (to round-off: another compilation)
     for a, b in zip(jax.tree.leaves((sparse["usage"], sparse["summary"])), jax.tree.leaves((full["usage"], full["summary"]))):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_usage_every_repeats_two_usage_tracks_per_block_and_keeps_each_flights_own_check(quick):
+    cfg, nominal = quick
+    cfg = dataclasses.replace(cfg, chunk=4)
+    fc = dataclasses.replace(cfg.faults[0], usage_every=4, window_every=4)
+    slots = fc.usage_slots(4)
+    assert slots == ((0, 1), (0, 1, 0, 1))
+    fl, st = CMP.initial(cfg, nominal)
+    _, full = CMP.chunk_function(cfg, CMP.HEALTHY_LAWS, window_slots=(0,), check_slots=(2,))(fl, None, st)
+    _, red = CMP.chunk_function(cfg, CMP.HEALTHY_LAWS, window_slots=(0,), check_slots=(2,), usage_slots=slots)(fl, None, st)
+    np.testing.assert_array_equal(np.asarray(red["usage_flight"]), [[0, 1, 0, 1]] * cfg.aircraft)
+    np.testing.assert_array_equal(np.asarray(full["usage_flight"]), [[0, 1, 2, 3]] * cfg.aircraft)
+
+    def increments(out):  # each flight's usage increment, from the accumulated usage after each flight
+        acc = [np.asarray(a, np.float64) for a in jax.tree.leaves(out["usage"])]
+        return [np.diff(a, axis=1, prepend=np.zeros_like(a[:, :1])) for a in acc]
+
+    inc_r, inc_f = increments(red), increments(full)
+    for r, f in zip(inc_r, inc_f):
+        scale = max(float(np.max(np.abs(f))), 1e-30)
+        # flights 0 and 1 fly their own tracks (those of the full schedule); 2 and 3 repeat them
+        np.testing.assert_allclose(r[:, :2], f[:, :2], rtol=1e-5, atol=1e-6 * scale)
+        np.testing.assert_allclose(r[:, 2:], r[:, :2], rtol=1e-5, atol=1e-6 * scale)
+    # the repeated increments are not the flights' own (the tracks differ between flights)
+    assert any(not np.allclose(r[:, 2:], f[:, 2:], rtol=1e-3) for r, f in zip(inc_r, inc_f))
+    for a, b in zip(jax.tree.leaves(red["summary"]), jax.tree.leaves(full["summary"])):
+        np.testing.assert_array_equal(np.asarray(a)[:, 2:], np.asarray(a)[:, :2])
+        np.testing.assert_allclose(np.asarray(a)[:, :2], np.asarray(b)[:, :2], rtol=1e-6)
+    # a check is the flight's own whatever usage it takes: its start time, conditions and features
+    np.testing.assert_array_equal(np.asarray(red["t_c"]), np.asarray(full["t_c"]))
+    np.testing.assert_allclose(np.asarray(red["W_c"][:, 2]), np.asarray(full["W_c"][:, 2]), rtol=1e-6)
+    for a, b in zip(F.derive(jax.tree.map(lambda m: m[:, 2], red["moments_c"])),
+                    F.derive(jax.tree.map(lambda m: m[:, 2], full["moments_c"]))):
+        for key in b:
+            x, y = np.asarray(a[key]), np.asarray(b[key])
+            assert np.max(np.abs(x - y)) <= 1e-2 * max(float(np.max(np.abs(y))), 1e-30), key
+
+
+def test_checkpoints_without_usage_flight_restore_with_each_flight_its_own(tmp_path):
+    # results as checkpointed before they held usage_flight (2 aircraft, 4 flights)
+    flight = np.arange(4, dtype=np.int32)
+    old = dict(state=np.ones(3, np.float32), results=dict(flight=flight, active=np.ones((2, 4), bool)))
+    io.save_checkpoint(tmp_path, 4, old)
+
+    def like_at(step):
+        return dict(state=np.zeros(3, np.float32),
+                    results=dict(flight=np.zeros(step, np.int32), active=np.zeros((2, step), bool),
+                                 usage_flight=np.zeros((2, step), np.int32)))
+
+    with pytest.raises(io.CheckpointError):
+        io.restore_latest_intact(tmp_path, like_at)
+    done, got, skipped = CMP._restore_without_usage_flight(tmp_path, like_at, None)
+    assert done == 4 and skipped == []
+    np.testing.assert_array_equal(got["results"]["usage_flight"], [flight, flight])
+    np.testing.assert_array_equal(got["state"], old["state"])
 
 
 def test_fault_models_from_the_seed(quick):

@@ -60,9 +60,13 @@ def test_markdown_marks_met_and_missed_targets():
     assert "Record schedules" not in md
     cfg, _, _, _ = R.load_run_config("paper")
     r["schedules"] = R.record_schedules(cfg)
-    assert r["schedules"]["backlash"] == dict(modes=["backlash"], check_every=5, window_every=40, dense_above_pct=100.0)
+    assert r["schedules"]["backlash"] == dict(modes=["backlash"], check_every=5, window_every=40, dense_above_pct=100.0,
+                                              usage_every=1)
     line = next(ln for ln in R.results_markdown(r).splitlines() if ln.startswith("Record schedules"))
     assert "backlash: checks every 5, windows every 40 flights, the whole life" in line
+    r["schedules"]["backlash"]["usage_every"] = 10
+    line = next(ln for ln in R.results_markdown(r).splitlines() if ln.startswith("Record schedules"))
+    assert "backlash: checks every 5, windows every 40 flights, usage tracks on 2 of every 10 flights, the whole life" in line
     assert "crack: checks every 5, windows every 5 flights, until a fault passes 0.01 % of critical" in line
 
 

@@ -56,9 +56,9 @@ keeps the batches large with fewer aircraft (3 aircraft × 30 flights × 8 windo
 batch against 10 × 10 × 8 for the healthy fleet).
 
 **Reduced schedule** (per fault campaign, ``window_every`` N, ``check_every`` M,
-``dense_above_pct`` p). A rod-end life is 1,600–4,000 flights of 5 h, and the paper observes the
-backlash only in the on-ground checks, so the long healthy part of a life need not be flown at full
-record density. While no faulty active aircraft has a fault above p % of its critical size (status
+``dense_above_pct`` p, ``usage_every`` U). A rod-end life is 1,600–4,000 flights of 5 h, and the
+paper observes the backlash only in the on-ground checks, so the long healthy part of a life need
+not be flown at full record density. While no faulty active aircraft has a fault above p % of its critical size (status
 at the start of the chunk), a chunk is *sparse*: in-flight windows only on flights with
 ``flight mod N = 0`` and checks only on ``flight mod M = 0`` (N and M divide the campaign's
 chunk); once one fault passes p %, every chunk is *dense* (windows and checks on every flight). The
@@ -90,6 +90,29 @@ paper's detector): M = 1: 7.5 / 5.2 / 5.4; M = 5: 8.3 / 7.3 / 8.4; M = 10: 8.9 /
 M = 20: 9.9 / 9.0 / 8.9; M = 40: 11.1 / 10.9 / 11.0. A detection needs 5 points in a row past its
 band (3 checked flights), so the points' spacing adds to the delay; the rod-end campaign checks
 every 5th flight.
+**Usage tracks** (``usage_every`` U, 1 or even, dividing N and the chunk). A sparse flight pays
+the usage/fault phase in full, and on a rod-end life that phase is most of the cost. With U > 1 a
+sparse chunk draws the usage track of the first two flights of every U only (one per active
+actuator: the two alternate flight by flight, and the active one carries the load); flight f takes
+the usage increments and the summary of flight U⌊f/U⌋ + f mod 2 (the flight table's
+``usage_flight``), while its checks and windows stay its own (drawn from its own key; a window
+flight, a multiple of N, has its own track). The faults then grow by the same per-flight usage
+repeated U/2 times, so a life's accumulated usage keeps its mean and the flight-to-flight scatter
+of its sum grows by √(U/2). That suits a wear law, linear in a usage that every flight contributes
+(the rod-end bearing work); not a law driven by rare events (the jet pipe's gust excess), whose
+jumps it would repeat. **What it costs**, measured on the rod-end lives of configs/paper.toml (seed
+20261214, flown with every flight's own usage; the failure flights recomputed from their per-flight
+bearing work with each flight taking its block's, over every block alignment of even offset): RMS
+change of a life 2.1 % (U = 4), 2.9 % (U = 10), 4.4 % (U = 20), 7.2 % (U = 40), against a
+lognormal unit-to-unit spread of the wear coefficient of ≈ 28 % (the active flights' bearing work
+scatters with a CV of 0.8 from flight to flight, with each flight's turbulence: that scatter is what
+the repetition multiplies). What it saves: the rod-end campaign's
+sparse chunk (3 aircraft × 200 flights, checks every 5th, windows every 40th) took 82 s with every
+flight's usage and 59 s with U = 10 (medians of 18 chunks, 2 CPU devices of a 2-core AMD EPYC host,
+idle), the records of the 40 checked flights being most of what is left; the campaign 1,645 s for
+3,800 flights against 1,172 s for 3,600 (the last life ended 200 flights earlier). The same seed's
+backlash prognosis went from RA 0.845 / CRA 0.812 to 0.804 / 0.738 with U = 10 (a rougher wear path
+between checks), so configs/paper.toml keeps U = 1.
 The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
 
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
@@ -447,14 +470,16 @@ def _simulate_records(params, inputs, keys, segments, cfg: CampaignConfig, mesh)
 
 def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConfig, laws: FaultLaws | None = None,
               mesh=None, window_slots: tuple[int, ...] | None = None, check_slots: tuple[int, ...] | None = None,
-              measures: tuple[str, ...] | None = None):
+              measures: tuple[str, ...] | None = None, usage_slots=None):
     """``cfg.chunk`` flights of the whole fleet (module doc): ``(state, out)``.
 
     **Arguments:** ``fleet`` `PairParams` with leading axis A; ``models`` the fault models ``(A, 2)``
     (None without fault models); ``state`` `FleetState` before the chunk; ``laws`` `FaultLaws`
     (default `fault_laws`); ``window_slots`` / ``check_slots``: the flights of the chunk (0..C−1)
     whose windows / checks are simulated (None: all; the sparse schedule of the module doc);
-    ``measures`` the usage measure groups computed (None: all; `flight_scenario`).
+    ``measures`` the usage measure groups computed (None: all; `flight_scenario`); ``usage_slots``
+    (`FaultCampaign.usage_slots`): the flights with a usage track of their own and, per flight, the
+    one whose usage it takes (None: every flight its own; "Reduced schedule").
 
     **Returns:** the state after the chunk and the chunk's results, leaves ``(A, C, ...)``:
     ``moments_w`` `Moments` ``(A, C, K)``, ``moments_c`` ``(A, C, 4)`` (zeros where not flown),
@@ -518,10 +543,20 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
     def gen(keys, flights):
         return scenarios(keys, flights, window_slots is None, check_slots is None)
 
-    if mesh is not None and n_c % mesh.devices.size == 0:
+    own = np.arange(n_c) if usage_slots is None else np.asarray(usage_slots[0], np.int32)
+    if mesh is not None and len(own) % mesh.devices.size == 0:
         spec = PartitionSpec("batch")
         gen = jax.shard_map(gen, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
-    per = gen(flight_keys, flights)  # leaves (C, A, ...)
+    if usage_slots is None:
+        per = gen(flight_keys, flights)  # leaves (C, A, ...)
+        usage_flight = flights
+    else:  # the flights with a track of their own, then each flight takes its source's usage
+        src = np.asarray(usage_slots[1], np.int32)
+        per = jax.tree.map(lambda a: a[src], gen(flight_keys[own], flights[own]))
+        usage_flight = flights[own[src]]
+        # the check start times are the flight's own (its check is drawn from its own key)
+        per["t_c"] = jax.vmap(jax.vmap(lambda k: S.preflight_conditions(
+            _flight_keys(k)[2], cfg.scenario, cfg.jnp_dtype)["t_start_s"]))(flight_keys)
     # A sparse schedule's records: generated for the flights that fly them only, (S, A, ...).
     if window_slots is not None:
         idx = np.asarray(window_slots, np.int32)
@@ -531,6 +566,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         per.update(jax.vmap(jax.vmap(lambda k: check_records(k, cfg)))(flight_keys[np.asarray(check_slots, np.int32)]))
     state, grown = jax.lax.scan(one_flight, eqx.tree_at(lambda st: st.key, state, key_next), per.pop("inc"))
     per.update(grown)
+    per["usage_flight"] = jnp.broadcast_to(usage_flight[:, None], (n_c, n_a))
     flight_idx = per.pop("flight")
     # (C, A, ...) -> (A, C, ...): aircraft-major, so that sharding the flattened batch splits aircraft.
     per = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), per)
@@ -571,7 +607,7 @@ _JITTED: dict = {}
 
 
 def chunk_function(cfg: CampaignConfig, laws: FaultLaws | None = None, mesh=None, window_slots=None, check_slots=None,
-                   measures=None):
+                   measures=None, usage_slots=None):
     """The jitted `run_chunk` for ``cfg`` (memoised: one compilation per chunk shape, scenario, laws,
     schedule variant and mesh); called as ``fn(fleet, models, state)``.
 
@@ -582,11 +618,11 @@ def chunk_function(cfg: CampaignConfig, laws: FaultLaws | None = None, mesh=None
     laws = fault_laws() if laws is None else laws
     key_cfg = dataclasses.replace(cfg, seed=0, flights=cfg.chunk, checkpoint_every=0, test_aircraft=(), source="",
                                   spreads=(), pair="", shard=False, faults=(), checkpoint_keep=1)
-    k = (key_cfg, laws, mesh, window_slots, check_slots, measures)
+    k = (key_cfg, laws, mesh, window_slots, check_slots, measures, usage_slots)
     if k not in _JITTED:
         _JITTED[k] = jax.jit(lambda fleet, models, state: run_chunk(
             fleet, models, state, cfg=key_cfg, laws=laws, mesh=mesh, window_slots=window_slots,
-            check_slots=check_slots, measures=measures))
+            check_slots=check_slots, measures=measures, usage_slots=usage_slots))
     return _JITTED[k]
 
 
@@ -673,6 +709,22 @@ def fault_models(cfg: CampaignConfig, campaign: FaultCampaign, laws: FaultLaws):
     k = cfg.faults.index(campaign)
     key = jax.random.fold_in(jax.random.key(cfg.seed), FAULT_KEY + k)
     return laws.sample_models(key, campaign.spec, cfg.aircraft, cfg.jnp_dtype)
+
+
+def _restore_without_usage_flight(ckpt, like_at, check):
+    """Restore checkpoints written before the results held ``usage_flight``: their campaigns gave
+    every flight its own usage track (``usage_every`` did not exist), so it is the flight index."""
+
+    def older(step):
+        like = like_at(step)
+        return dict(like, results={k: v for k, v in like["results"].items() if k != "usage_flight"})
+
+    done, got, skipped = io.restore_latest_intact(ckpt, older, check=check)
+    res = dict(got["results"])
+    flight = np.asarray(res["flight"])
+    n_a = np.asarray(res["active"]).shape[0]
+    res["usage_flight"] = np.broadcast_to(flight[None], (n_a, flight.shape[0])).astype(flight.dtype)
+    return done, dict(got, results=res), skipped
 
 
 def _zeros_like_results(out_info, n_flights: int):
@@ -796,8 +848,9 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     mesh = campaign_mesh(cfg, n_a)
     fleet, models, state = _place((fleet, models, state), n_a, mesh)
     sparse = None
-    if fc is not None and (fc.window_every > 1 or fc.check_every > 1):
+    if fc is not None and (fc.window_every > 1 or fc.check_every > 1 or fc.usage_every > 1):
         sparse = (tuple(range(0, cfg.chunk, fc.window_every)), tuple(range(0, cfg.chunk, fc.check_every)))
+        sparse_usage = fc.usage_slots(cfg.chunk)
     # A fault campaign computes only the usage measures its modes' laws read (the healthy campaign: all).
     measures = None if fc is None or laws.usage_measures is None else tuple(laws.usage_measures(fc.modes))
     fn_dense = chunk_function(cfg, laws, mesh, measures=measures)
@@ -822,7 +875,10 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
             if int(tree["state"].flight) != step or tree["results"]["flight"].shape[0] != step:
                 raise ValueError(f"holds flight {int(tree['state'].flight)}, not {step}")
 
-        done, got, skipped = io.restore_latest_intact(ckpt, like_at, check=check)
+        try:
+            done, got, skipped = io.restore_latest_intact(ckpt, like_at, check=check)
+        except io.CheckpointError:
+            done, got, skipped = _restore_without_usage_flight(ckpt, like_at, check)
         for s_bad, why in skipped:
             if lead:
                 print(f"warning: {ckpt}: checkpoint step {s_bad} is damaged ({why}); resuming from step {done}",
@@ -854,7 +910,8 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
                disable=not (progress and lead), leave=True)
     while done < stop and not finished(state):
         is_dense = dense(state)
-        fn = fn_dense if is_dense else chunk_function(cfg, laws, mesh, *sparse, measures=measures)
+        fn = fn_dense if is_dense else chunk_function(cfg, laws, mesh, *sparse, measures=measures,
+                                                      usage_slots=sparse_usage)
         t0 = time.perf_counter()
         compiled = _compiled(fn, fleet, models, state)
         timings["compile_s"] += time.perf_counter() - t0

@@ -37,6 +37,8 @@ Layout (``configs/paper.toml``, ``configs/quick.toml``)::
     window_every = 20            # reduced schedule (ehsa_jax.fleet.campaign): windows every N-th flight
     check_every = 1              # and checks every M-th (N, M divide chunk) while every fault is
     dense_above_pct = 10.0       # below this % of critical; every flight after
+    usage_every = 1              # and, while sparse, a usage track of their own for the first two
+                                 # flights of every usage_every (1, or even); the others repeat them
     controls = false             # false: fly only the faulty aircraft (the healthy controls' records
                                  # are the healthy campaign's: same seed, fleet and flights); default true
     chunk = 30                   # flights per chunk of this campaign (default campaign.chunk): fewer
@@ -73,8 +75,8 @@ class FaultCampaign:
 
     ``spec``: the `ehsa_jax.faults.FaultSpec` of the ``[faults]`` table restricted to ``modes``
     (which aircraft carry which mode, onsets, constants). The reduction (``window_every`` N,
-    ``check_every`` M, ``dense_above_pct``) is documented in `ehsa_jax.fleet.campaign`
-    ("Reduced schedule").
+    ``check_every`` M, ``dense_above_pct``, ``usage_every``) is documented in
+    `ehsa_jax.fleet.campaign` ("Reduced schedule").
     """
 
     name: str
@@ -86,12 +88,28 @@ class FaultCampaign:
     dense_above_pct: float = 0.0  # [% of critical]
     controls: bool = True  # fly the healthy controls too (false: the faulty aircraft only)
     chunk: int = 0  # flights per chunk (0: the campaign's chunk)
+    usage_every: int = 1  # while sparse: own usage tracks on 2 flights of every usage_every
 
     def identity(self) -> dict:
-        """What names this campaign in ``campaign.json`` (with the whole configuration)."""
-        return dict(name=self.name, modes=list(self.modes), max_flights=self.max_flights,
-                    window_every=self.window_every, check_every=self.check_every,
-                    dense_above_pct=self.dense_above_pct, controls=self.controls, chunk=self.chunk)
+        """What names this campaign in ``campaign.json`` (with the whole configuration; ``usage_every``
+        only where it reduces, so that campaigns flown before it existed keep their identity)."""
+        out = dict(name=self.name, modes=list(self.modes), max_flights=self.max_flights,
+                   window_every=self.window_every, check_every=self.check_every,
+                   dense_above_pct=self.dense_above_pct, controls=self.controls, chunk=self.chunk)
+        if self.usage_every != 1:
+            out["usage_every"] = self.usage_every
+        return out
+
+    def usage_slots(self, chunk: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+        """The flights of a sparse chunk of ``chunk`` flights that get a usage track of their own, and
+        for every flight of the chunk the position among them of the one whose usage it takes
+        (None: every flight its own). With ``usage_every`` U: flights 0 and 1 of every U (one per
+        active actuator); flight f takes that of flight U⌊f/U⌋ + f mod 2."""
+        u = self.usage_every
+        if u == 1:
+            return None
+        own = tuple(b + j for b in range(0, chunk, u) for j in (0, 1))
+        return own, tuple(2 * (f // u) + f % 2 for f in range(chunk))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,7 +156,8 @@ _INT = dict(aircraft=(1, 100000), flights=(1, 100000), seed=(0, 2**31 - 1), chun
             checkpoint_every=(0, 100000))
 _FLOAT = dict(warmup_s=(0.0, 10.0), gust_exceedance_n=(0.0, 1e7), dt_s=(1.0e-6, 1.0e-3))
 _KEYS = {"pair", "dtype", "test_aircraft", "shard", "checkpoint_keep", "tolerances", "solver", *_INT, *_FLOAT}
-_FC_KEYS = {"name", "modes", "max_flights", "window_every", "check_every", "dense_above_pct", "controls", "chunk"}
+_FC_KEYS = {"name", "modes", "max_flights", "window_every", "check_every", "dense_above_pct", "controls", "chunk",
+            "usage_every"}
 CAMPAIGN_SOLVERS = ("heun", "etd_heun", "rk4")
 """Schemes a campaign may integrate its records with (`ehsa_jax.simulate.SOLVERS` less the reference)."""
 
@@ -211,8 +230,16 @@ def parse_fault_campaigns(table: Any, n_aircraft: int) -> tuple[FaultCampaign, .
         if not isinstance(controls, bool):
             raise ConfigError(f"{w}.controls = {controls!r}: expected true or false")
         chunk = _int(f"{w}.chunk", e.get("chunk", 0), 0, 10000)
+        ue = _int(f"{w}.usage_every", e.get("usage_every", 1), 1, 10000)
+        if ue != 1 and ue % 2:
+            raise ConfigError(f"{w}.usage_every = {ue}: expected 1 or an even number (each block of flights "
+                              "keeps one usage track per active actuator)")
+        if ue != 1 and we % ue:
+            raise ConfigError(f"{w}.usage_every = {ue} must divide {w}.window_every = {we} (an in-flight window "
+                              "is flown on a flight with a usage track of its own)")
         out.append(FaultCampaign(name=name, modes=tuple(modes), max_flights=mf, spec=spec, window_every=we,
-                                 check_every=ce, dense_above_pct=float(dp), controls=controls, chunk=chunk))
+                                 check_every=ce, dense_above_pct=float(dp), controls=controls, chunk=chunk,
+                                 usage_every=ue))
     return tuple(out)
 
 
@@ -246,7 +273,7 @@ def validate_campaign(c: CampaignConfig) -> CampaignConfig:
         chunk, where = (fc.chunk, f"{f}.chunk") if fc.chunk else (c.chunk, f"{w}.chunk")
         if fc.max_flights % chunk:
             raise ConfigError(f"{f}.max_flights = {fc.max_flights} is not a multiple of {where} = {chunk}")
-        for k in ("window_every", "check_every"):
+        for k in ("window_every", "check_every", "usage_every"):
             if chunk % getattr(fc, k):
                 raise ConfigError(f"{f}.{k} = {getattr(fc, k)} must divide {where} = {chunk} "
                                   "(the reduced chunk has the same slots in every chunk)")

@@ -41,9 +41,10 @@ Row order: aircraft, flight, the 4 checks then the K windows, actuator 1 then 2.
 ``test_aircraft`` form the test split. Group ``flights/``: one row per flown (aircraft, flight): the
 usage summary, the gust exceedances, the accumulated usage after the flight, the fault state during
 the flight, the active actuator and lane, ``cycle``, ``Fc``, ``has_windows`` / ``has_checks``
-(which records the flight has), ``health_<k>`` during and ``failed_<k>`` at the end of the flight
-per actuator, ``rul_fh`` and ``censored`` at the flight's start, and failure flags of the
-simulation. Every block and flight-table column carries its units (`ehsa_jax.io.unit_of`).
+(which records the flight has), ``usage_flight`` (the 0-based flight whose usage track gave the
+flight's usage: the flight itself except under ``usage_every``, `ehsa_jax.fleet.campaign`),
+``health_<k>`` during and ``failed_<k>`` at the end of the flight per actuator, ``rul_fh`` and
+``censored`` at the flight's start, and failure flags of the simulation. Every block and flight-table column carries its units (`ehsa_jax.io.unit_of`).
 """
 
 from __future__ import annotations
@@ -213,6 +214,8 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
     cols["Fc"] = fc
     cols["has_windows"] = np.asarray(r["has_w"]).astype(np.int64)
     cols["has_checks"] = np.asarray(r["has_c"]).astype(np.int64)
+    if "usage_flight" in r:
+        cols["usage_flight"] = np.asarray(r["usage_flight"]).astype(np.int64)
     for a in range(2):
         cols[f"health_{a + 1}"] = np.asarray(r["health"])[..., a]
         cols[f"failed_{a + 1}"] = np.asarray(r["fails"])[..., a].astype(np.int64)
@@ -235,6 +238,7 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
         attrs.update(fault_modes=",".join(campaign.modes), faulty_aircraft=",".join(str(unit[u]) for u in np.flatnonzero(np.asarray(faulty if faulty is not None else [], bool))),
                      max_flights=int(campaign.max_flights), window_every=int(campaign.window_every),
                      check_every=int(campaign.check_every), dense_above_pct=float(campaign.dense_above_pct),
+                     usage_every=int(campaign.usage_every),
                      controls=bool(campaign.controls), units_flown=",".join(str(u) for u in unit))
     # the usage accumulators of the fault laws a campaign computed (the others stay zero)
     attrs["usage_measures"] = ",".join(_usage.MEASURES if usage_measures is None else usage_measures)
