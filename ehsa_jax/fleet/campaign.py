@@ -58,8 +58,8 @@ batch against 10 × 10 × 8 for the healthy fleet).
 **Reduced schedule** (per fault campaign, ``window_every`` N, ``check_every`` M,
 ``dense_above_pct`` p, ``usage_every`` U). A rod-end life is 1,600–4,000 flights of 5 h, and the
 paper observes the backlash only in the on-ground checks, so the long healthy part of a life need
-not be flown at full record density. While no faulty active aircraft has a fault above p % of its critical size (status
-at the start of the chunk), a chunk is *sparse*: in-flight windows only on flights with
+not be flown at full record density. While no faulty active aircraft has a fault above p % of its
+critical size (status at the start of the chunk), a chunk is *sparse*: in-flight windows only on flights with
 ``flight mod N = 0`` and checks only on ``flight mod M = 0`` (N and M divide the campaign's
 chunk); once one fault passes p %, every chunk is *dense* (windows and checks on every flight). The
 whole fleet flies the same schedule (the aircraft fly in step). Records not flown are flagged (``has_w`` / ``has_c``)
@@ -106,11 +106,11 @@ bearing work with each flight taking its block's, over every block alignment of 
 change of a life 2.1 % (U = 4), 2.9 % (U = 10), 4.4 % (U = 20), 7.2 % (U = 40), against a
 lognormal unit-to-unit spread of the wear coefficient of ≈ 28 % (the active flights' bearing work
 scatters with a CV of 0.8 from flight to flight, with each flight's turbulence: that scatter is what
-the repetition multiplies). What it saves: the rod-end campaign's
-sparse chunk (3 aircraft × 200 flights, checks every 5th, windows every 40th) took 82 s with every
-flight's usage and 59 s with U = 10 (medians of 18 chunks, 2 CPU devices of a 2-core AMD EPYC host,
-idle), the records of the 40 checked flights being most of what is left; the campaign 1,645 s for
-3,800 flights against 1,172 s for 3,600 (the last life ended 200 flights earlier). The same seed's
+the repetition multiplies). What it saves: the rod-end campaign's sparse chunk (3 aircraft × 200
+flights, checks every 5th, windows every 40th) took 82 s with every flight's usage and 59 s with
+U = 10 (medians of 18 chunks, 2 CPU devices of a 2-core AMD EPYC host, idle), the records of the
+40 checked flights being most of what is left; the campaign 1,645 s for 3,800 flights against
+1,172 s for 3,600 (the last life ended 200 flights earlier). The same seed's
 backlash prognosis went from RA 0.845 / CRA 0.812 to 0.804 / 0.738 with U = 10 (a rougher wear path
 between checks), so configs/paper.toml keeps U = 1.
 The decision depends only on the checkpointed state, so a resumed run takes the same schedule.
@@ -847,7 +847,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     n_a = len(members)
     mesh = campaign_mesh(cfg, n_a)
     fleet, models, state = _place((fleet, models, state), n_a, mesh)
-    sparse = None
+    sparse = sparse_usage = None
     if fc is not None and (fc.window_every > 1 or fc.check_every > 1 or fc.usage_every > 1):
         sparse = (tuple(range(0, cfg.chunk, fc.window_every)), tuple(range(0, cfg.chunk, fc.check_every)))
         sparse_usage = fc.usage_slots(cfg.chunk)
@@ -877,8 +877,11 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
 
         try:
             done, got, skipped = io.restore_latest_intact(ckpt, like_at, check=check)
-        except io.CheckpointError:
-            done, got, skipped = _restore_without_usage_flight(ckpt, like_at, check)
+        except io.CheckpointError as err:
+            try:
+                done, got, skipped = _restore_without_usage_flight(ckpt, like_at, check)
+            except io.CheckpointError:
+                raise err from None  # not an older layout either: the first reasons are the ones to read
         for s_bad, why in skipped:
             if lead:
                 print(f"warning: {ckpt}: checkpoint step {s_bad} is damaged ({why}); resuming from step {done}",

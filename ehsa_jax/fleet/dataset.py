@@ -44,7 +44,8 @@ the flight, the active actuator and lane, ``cycle``, ``Fc``, ``has_windows`` / `
 (which records the flight has), ``usage_flight`` (the 0-based flight whose usage track gave the
 flight's usage: the flight itself except under ``usage_every``, `ehsa_jax.fleet.campaign`),
 ``health_<k>`` during and ``failed_<k>`` at the end of the flight per actuator, ``rul_fh`` and
-``censored`` at the flight's start, and failure flags of the simulation. Every block and flight-table column carries its units (`ehsa_jax.io.unit_of`).
+``censored`` at the flight's start, and failure flags of the simulation. Every block and
+flight-table column carries its units (`ehsa_jax.io.unit_of`).
 """
 
 from __future__ import annotations
@@ -214,8 +215,7 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
     cols["Fc"] = fc
     cols["has_windows"] = np.asarray(r["has_w"]).astype(np.int64)
     cols["has_checks"] = np.asarray(r["has_c"]).astype(np.int64)
-    if "usage_flight" in r:
-        cols["usage_flight"] = np.asarray(r["usage_flight"]).astype(np.int64)
+    cols["usage_flight"] = np.asarray(r["usage_flight"]).astype(np.int64)
     for a in range(2):
         cols[f"health_{a + 1}"] = np.asarray(r["health"])[..., a]
         cols[f"failed_{a + 1}"] = np.asarray(r["fails"])[..., a].astype(np.int64)
