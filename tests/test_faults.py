@@ -351,6 +351,61 @@ def test_jet_offset_null_bias_and_critical_offset():
     assert x_c < float(p.actuators.first_stage.x_j_max[0]) and x_c < 1e-4
 
 
+def _magnets(p, factors):
+    """``p`` with each actuator's magnet MMF scaled by ``factors`` ``(2,)``."""
+    from ehsa_jax import paths
+
+    path = "actuator.torque_motor.mmf_magnet"
+    return paths.set(p, path, paths.get(p, path) * jnp.asarray(factors, p.dtype))
+
+
+def test_critical_sizes_are_those_of_each_units_own_valve():
+    """The magnet's ±3 % band moves the null bias per µm of jet offset by ≈ ∓38 % (the net
+    stiffness is a difference) and the current-limit flow by ±3 %: a stronger magnet needs a
+    larger offset to reach the integrator authority and a deeper demagnetization to lose control.
+    Each actuator's critical size is computed on its own valve and meets its own criterion."""
+    p = nominal(jnp.float64)
+    q = _magnets(p, [1.03, 0.97])
+    limit = float(p.controller.integ_limit)
+    x_n = JP.critical_offset(p)
+    x_strong, x_weak = JP.critical_offset(q, 0), JP.critical_offset(q, 1)
+    assert x_strong > 1.25 * x_n and x_weak < x_n / 1.25
+    for j, x in enumerate((x_strong, x_weak)):
+        assert abs(JP.null_bias_current(q, x, actuator=j)) == pytest.approx(limit, rel=0.005)
+        assert JP.JetPipeDistortion.unit_critical(q, j) == x
+    d_n = DM.loss_of_control_demag(p)
+    d_strong, d_weak = DM.loss_of_control_demag(q, actuator=0), DM.loss_of_control_demag(q, actuator=1)
+    # rod speed at the current limit ∝ M0 (1 − D): (1 ± 0.03)(1 − D) = 1 − D_nominal
+    assert d_strong == pytest.approx(1 - (1 - d_n) / 1.03, abs=0.01)
+    assert d_weak == pytest.approx(1 - (1 - d_n) / 0.97, abs=0.01)
+    for j, d in enumerate((d_strong, d_weak)):
+        v = DM.rod_speed_at_limit(q, jnp.asarray([d]), 313.15, j)
+        assert float(v[0]) == pytest.approx(0.1, rel=0.03)
+    assert FLT.SpringCrack.unit_critical(q, 0) is None and FLT.RodEndWear.unit_critical(q, 0) is None
+
+
+def test_sampled_carriers_get_their_own_critical_size_given_the_fleet():
+    p = nominal(jnp.float64)
+    units = [_magnets(p, f) for f in ([1.02, 1.0], [1.0, 1.0], [0.98, 1.0])]
+    fleet = jax.tree.map(lambda *xs: jnp.stack(xs), *units)
+    spec = FLT.parse_faults({"jet_pipe": {"aircraft": [1, 3], "actuator": "1"},
+                             "demagnetization": {"aircraft": [2], "actuator": "1", "critical_source": "constant"}},
+                            n_aircraft=3)
+    assert spec.mode("jet_pipe").critical_source == "unit"
+    m = FLT.sample_fault_models(jax.random.key(3), spec, 3, jnp.float64, fleet)
+    crit = np.asarray(m.jet_pipe.critical)
+    assert crit[0, 0] == JP.critical_offset(units[0], 0) and crit[2, 0] == JP.critical_offset(units[2], 0)
+    assert crit[0, 0] > crit[2, 0]
+    c_jet, c_demag = JP.DEFAULTS["critical_m"][0], DM.DEFAULTS["critical"][0]
+    assert np.all(crit[1] == c_jet) and np.all(crit[:, 1] == c_jet)  # not carriers
+    assert np.all(np.asarray(m.demagnetization.critical) == c_demag)  # critical_source = "constant"
+    plain = FLT.sample_fault_models(jax.random.key(3), spec, 3, jnp.float64)
+    assert np.all(np.asarray(plain.jet_pipe.critical) == c_jet)
+    # everything else is the same draw
+    same = eqx.tree_at(lambda t: t.jet_pipe.critical, m, plain.jet_pipe.critical)
+    assert all(bool(jnp.array_equal(u, v)) for u, v in zip(jax.tree.leaves(same), jax.tree.leaves(plain)))
+
+
 # ----------------------------------------------------------------------------------------------
 # Rod-end wear
 
@@ -530,6 +585,8 @@ def test_sampling_is_deterministic_and_assigns_as_configured():
     ({"crack": {"count": 1, "actuator": "left"}}, r"faults\.crack\.actuator = 'left'"),
     ({"crack": {"count": 1, "size0_min_m": 3e-5}}, r"faults\.crack\.size0_min_m = 3e-05 exceeds size0_max_m"),
     ({"onset_min_flight": 70}, r"faults\.onset_min_flight = 70 exceeds onset_max_flight = 60"),
+    ({"jet_pipe": {"count": 1, "critical_source": "fleet"}}, r"faults\.jet_pipe\.critical_source = 'fleet': allowed"),
+    ({"crack": {"count": 1, "critical_source": "unit"}}, r"faults\.crack\.critical_source: unknown key"),
 ])
 def test_bad_fault_tables_raise_config_errors(table, match):
     with pytest.raises(ConfigError, match=match):

@@ -819,12 +819,41 @@ def test_fault_models_from_the_seed(quick):
     np.testing.assert_array_equal(np.asarray(m1.present).any(axis=(1, 2)), [True, False])  # aircraft 1 only
 
 
+def test_fault_campaigns_give_carriers_their_own_critical_size_and_record_it(quick):
+    import json
+
+    from ehsa_jax.faults import demagnetization as DM
+
+    cfg, nominal = quick
+    laws = fleet.fault_laws()
+    fc = cfg.faults[0]
+    assert fc.modes == ("demagnetization",) and fc.spec.mode("demagnetization").critical_source == "unit"
+    m = CMP.fault_models(cfg, fc, laws, nominal)
+    plain = CMP.fault_models(cfg, fc, laws)
+    fleet_p = CMP.initial(cfg, nominal)[0]
+    crit, present = np.asarray(m.demagnetization.critical), np.asarray(m.demagnetization.present)
+    assert present.any()
+    for a, j in zip(*np.nonzero(present)):
+        own = DM.loss_of_control_demag(P.astype(jax.tree.map(lambda x: x[a], fleet_p), jnp.float64), actuator=int(j))
+        assert crit[a, j] == pytest.approx(own, rel=1e-6)
+        assert crit[a, j] != pytest.approx(float(plain.demagnetization.critical[a, j]), rel=1e-3)
+    ident = json.loads(CMP._identity(cfg, fc, nominal, m))["campaign"]
+    assert ident["unit_critical"] == {"demagnetization": [f"{float(v):.6g}" for v in crit[present]]}
+    assert CMP._identity(cfg, fc, nominal, plain) != CMP._identity(cfg, fc, nominal, m)
+    # with the configured constant for every unit the identity is the one of before
+    modes = tuple(dataclasses.replace(x, critical_source="constant") if x.name == "demagnetization" else x
+                  for x in fc.spec.modes)
+    fc_const = dataclasses.replace(fc, spec=dataclasses.replace(fc.spec, modes=modes))
+    cfg_const = dataclasses.replace(cfg, faults=(fc_const,) + cfg.faults[1:])
+    assert "unit_critical" not in json.loads(CMP._identity(cfg_const, fc_const, nominal, plain))["campaign"]
+
+
 def _usage_phase_failures(cfg, nominal, fc, n_flights):
     """The flight after which each aircraft of fault campaign ``fc`` fails (-1: not within
     ``n_flights``), from the usage/fault phase alone (`CMP.flight_scenario` and `CMP.advance`, as in
     `CMP.run_chunk`; no record is simulated), and the aircraft that carry a fault."""
     laws = fleet.fault_laws()
-    models = CMP.fault_models(cfg, fc, laws)
+    models = CMP.fault_models(cfg, fc, laws, nominal)
     _, st0 = CMP.initial(cfg, nominal)
 
     @jax.jit

@@ -8,8 +8,8 @@
   (`backlash`, Archard wear of the rod-end bearing).
 - `usage`: the usage measures of one flight the laws need (rainflow of the spring-moment cycles,
   magnet temperature, gust excess, bearing work).
-- `FaultModels`, `sample_fault_models`, `healthy_models`, `grow`, `apply_faults`, `fault_status`
-  (`models`); `parse_faults` / `FaultSpec` for the ``[faults]`` table (`config`).
+- `FaultModels`, `sample_fault_models`, `unit_criticals`, `healthy_models`, `grow`, `apply_faults`,
+  `fault_status` (`models`); `parse_faults` / `FaultSpec` for the ``[faults]`` table (`config`).
 - `fmeca_table`, `format_table`: the paper §8 failure-mode ranking (`fmeca`).
 """
 
@@ -29,4 +29,5 @@ from .models import fault_status as fault_status
 from .models import grow as grow
 from .models import healthy_models as healthy_models
 from .models import sample_fault_models as sample_fault_models
+from .models import unit_criticals as unit_criticals
 from .models import usage_measures as usage_measures

@@ -15,6 +15,11 @@ with their unit-to-unit scatter and the critical size. A fault model says
 - `effect(params, size)`: the parameters of a pair with that size (a classmethod: the map from a
   size to the parameters uses only fixed geometry, so `apply_faults` needs no fault constants);
 - `critical` and `failure_fraction`: the failure criterion size ≥ failure_fraction · critical;
+- `unit_critical(params, actuator)`: where the critical size is a property of the unit (the
+  offset at which the unit's own valve needs the integrator's authority, the demagnetization at
+  which its own valve loses control), that size computed from the unit's parameters; None for a
+  mode whose critical size is a fixed number (the crack's ligament collapse, the backlash limit).
+  `ehsa_jax.faults.sample_fault_models` sets it for every carrier when given the fleet;
 - `sample(key, spec, present, dtype)`: random onset, initial size and growth constants.
 """
 
@@ -70,6 +75,14 @@ class AbstractFault(eqx.Module):
     measure: ClassVar[str]  # the usage measure its growth law reads (`usage.MEASURES`)
     failure_fraction: ClassVar[float]
     max_size: ClassVar[float]
+    critical_constant: ClassVar[str | None] = None  # the constant a per-unit critical size replaces
+
+    @classmethod
+    def unit_critical(cls, params: PairParams, actuator: int) -> float | None:
+        """The critical size of the unit with parameters ``params`` (one pair), actuator
+        ``actuator`` (module doc); None: the sampled constant for every unit."""
+        del params, actuator
+        return None
 
     @abc.abstractmethod
     def growth(self, size: Float[Array, "2"], usage: dict) -> Float[Array, "2"]:

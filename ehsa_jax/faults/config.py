@@ -12,6 +12,9 @@ the faults appear and the constants of each law (parsed and validated at load ti
     # aircraft = [1, 4, 7]    # the aircraft (1-based) that carry it
     actuator = "random"       # which actuator: "random" (one, drawn), "1", "2" or "both"
     paris_c = 1.0e-9          # any constant of the mode's law (its DEFAULTS), else the default
+    [faults.jet_pipe]
+    critical_source = "unit"  # demagnetization and jet_pipe: the critical size of each unit's own
+                              # valve (default), or "constant": the mode's critical constant for all
 
 A mode without a sub-table is carried by no aircraft. Errors are `ConfigError` naming the key.
 """
@@ -32,13 +35,20 @@ MODE_DEFAULTS: dict[str, dict[str, tuple[float, float, float, str]]] = {
     "jet_pipe": jet_pipe.DEFAULTS, "backlash": backlash.DEFAULTS,
 }
 ACTUATORS = ("random", "1", "2", "both")
+CRITICAL_SOURCES = ("unit", "constant")
+UNIT_CRITICAL_MODES: frozenset[str] = frozenset(
+    name for name, cls in (("demagnetization", demagnetization.MagnetDemagnetization),
+                           ("jet_pipe", jet_pipe.JetPipeDistortion)) if cls.critical_constant is not None)
+"""Modes whose critical size can be each unit's own (`ehsa_jax.faults.base.AbstractFault.unit_critical`)."""
 ONSET_MIN, ONSET_MAX = 50, 60
 
 
 @dataclass(frozen=True)
 class ModeSpec:
     """One mode: ``aircraft`` (1-based, or None to draw ``count``), ``actuator``, onset window
-    (flight indices, inclusive) and the law's ``constants``."""
+    (flight indices, inclusive), the law's ``constants`` and ``critical_source`` ("unit": the
+    critical size of each carrier's own valve, for the modes of `UNIT_CRITICAL_MODES`;
+    "constant": the mode's critical constant for every carrier)."""
 
     name: str
     aircraft: tuple[int, ...] | None = None
@@ -47,10 +57,11 @@ class ModeSpec:
     onset_min: int = ONSET_MIN
     onset_max: int = ONSET_MAX
     constants: Mapping[str, float] = field(default_factory=dict)
+    critical_source: str = "constant"
 
     def __hash__(self):
         return hash((self.name, self.aircraft, self.count, self.actuator, self.onset_min, self.onset_max,
-                     tuple(sorted(self.constants.items()))))
+                     tuple(sorted(self.constants.items())), self.critical_source))
 
 
 @dataclass(frozen=True)
@@ -90,6 +101,8 @@ def _mode(name: str, d: Any, where: str, onset: tuple[int, int], n_aircraft: int
         raise ConfigError(f"{where}: expected a table")
     table = MODE_DEFAULTS[name]
     known = {"aircraft", "count", "actuator", "onset_min_flight", "onset_max_flight", *table}
+    if name in UNIT_CRITICAL_MODES:
+        known.add("critical_source")
     for k in d:
         if k not in known:
             raise ConfigError(f"{where}.{k}: unknown key (allowed: {', '.join(sorted(known))})")
@@ -124,7 +137,12 @@ def _mode(name: str, d: Any, where: str, onset: tuple[int, int], n_aircraft: int
             k_max = k.replace("_min", "_max")
             if k_max in consts and consts[k] > consts[k_max]:
                 raise ConfigError(f"{where}.{k} = {consts[k]} exceeds {k_max} = {consts[k_max]}")
-    return ModeSpec(name, aircraft, count, actuator, o_min, o_max, MappingProxyType(consts))
+    source = "unit" if name in UNIT_CRITICAL_MODES else "constant"
+    if "critical_source" in d:
+        source = d["critical_source"]
+        if source not in CRITICAL_SOURCES:
+            raise ConfigError(f"{where}.critical_source = {source!r}: allowed {CRITICAL_SOURCES}")
+    return ModeSpec(name, aircraft, count, actuator, o_min, o_max, MappingProxyType(consts), source)
 
 
 def parse_faults(d: dict | None, where: str = "faults", n_aircraft: int | None = None) -> FaultSpec:

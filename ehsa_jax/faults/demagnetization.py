@@ -14,11 +14,16 @@ r"""Torque-motor magnet demagnetization by over-temperature (the paper §11.5; d
   current limit no longer gives the rod the speed the flight control computer may command (its
   command rate limit, 0.1 m/s by default): no-load rod speed from the model's own steady valve
   (`ehsa_jax.responses.valve_static`) at the magnet temperature of the rig (40 °C). Failure is
-  declared at 80 % of it (the paper).
+  declared at 80 % of it (the paper). It is computed on each carrier's own valve
+  (`MagnetDemagnetization.unit_critical`): that flow scales with M0 (1 − D), so the ±3 % band of
+  the magnet MMF alone moves it by ≈ ±0.027, and the 20 actuators of seed 20261214's fleet range
+  from 0.076 to 0.150 (nominal 0.124). ``critical_source = "constant"`` in the mode's table
+  restores the one value ``critical`` for every unit.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import ClassVar
 
@@ -41,27 +46,28 @@ def flight_loss(excess_ks, t0_k, rate):
     return rate * e
 
 
-def rod_speed_at_limit(params: PairParams, demag, temp_k: float = 313.15):
-    """No-load rod speed at the current limit of the valve of actuator 0 with extra
+@functools.partial(jax.jit, static_argnums=2)
+def rod_speed_at_limit(params: PairParams, demag, temp_k: float = 313.15, actuator=0):
+    """No-load rod speed at the current limit of the valve of ``actuator`` with extra
     demagnetization ``demag`` (a 1-D array) [m/s], from `ehsa_jax.responses.valve_static`."""
     from ..responses import Conditions, valve_static
 
     i_lim = params.controller.current_limit
-    area = params.actuators.hydraulics.piston_area[0]
+    area = params.actuators.hydraulics.piston_area[actuator]
 
     def one(d):
         p = eqx.tree_at(lambda q: q.actuators.torque_motor.demag, params, params.actuators.torque_motor.demag + d)
-        _, q = valve_static(p, jnp.reshape(i_lim, (1,)), cond=Conditions(temp=temp_k))
+        _, q = valve_static(p, jnp.reshape(i_lim, (1,)), cond=Conditions(temp=temp_k), actuator=actuator)
         return q[0] / area
 
-    return jnp.stack([one(d) for d in jnp.asarray(demag, params.dtype)])
+    return jax.vmap(one)(jnp.asarray(demag, params.dtype))
 
 
 def loss_of_control_demag(params: PairParams, required_speed_m_per_s: float = 0.1, temp_k: float = 313.15,
-                          grid=np.linspace(0.0, 0.6, 13)) -> float:
-    """The demagnetization D at which the no-load rod speed at the current limit falls to
-    ``required_speed_m_per_s`` (module doc) [-], by linear interpolation on ``grid``."""
-    v = np.asarray(rod_speed_at_limit(params, jnp.asarray(grid, params.dtype), temp_k))
+                          grid=np.linspace(0.0, 0.6, 13), actuator: int = 0) -> float:
+    """The demagnetization D at which the no-load rod speed at the current limit of ``actuator``'s
+    valve falls to ``required_speed_m_per_s`` (module doc) [-], by linear interpolation on ``grid``."""
+    v = np.asarray(rod_speed_at_limit(params, jnp.asarray(grid, params.dtype), temp_k, actuator))
     if v[0] <= required_speed_m_per_s:
         raise ValueError(f"the healthy valve gives {v[0]:.4g} m/s at the current limit, not above the "
                          f"required {required_speed_m_per_s} m/s")
@@ -89,6 +95,12 @@ class MagnetDemagnetization(AbstractFault):
     measure: ClassVar[str] = "magnet"
     failure_fraction: ClassVar[float] = 0.8
     max_size: ClassVar[float] = 0.9
+    critical_constant: ClassVar[str] = "critical"
+
+    @classmethod
+    def unit_critical(cls, params: PairParams, actuator: int) -> float:
+        """`loss_of_control_demag` of this unit's valve [-]."""
+        return loss_of_control_demag(params, actuator=actuator)
 
     def growth(self, size, usage):
         return size + flight_loss(usage["magnet_excess_ks"], self.t0_k, self.rate)
@@ -121,5 +133,6 @@ DEFAULTS: dict[str, tuple[float, float, float, str]] = {
     "t0_std_k": (2.0, 0.0, 30.0, "unit-to-unit std of T0 [K]"),
     "rate": (4.8e-8, 0.0, 1.0, "median m_th [1/(K s)]: ≈ 60 flights from onset to failure at T0 = 300 K"),
     "rate_cv": (0.3, 0.0, 2.0, "unit-to-unit coefficient of variation of m_th (lognormal) [-]"),
-    "critical": (0.124, 0.01, 0.95, "loss-of-control demagnetization of the nominal pair (loss_of_control_demag) [-]"),
+    "critical": (0.124, 0.01, 0.95, "loss-of-control demagnetization of the nominal pair (loss_of_control_demag); "
+                 "every unit's with critical_source = \"constant\" [-]"),
 }

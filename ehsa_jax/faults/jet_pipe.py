@@ -6,8 +6,17 @@ the same side (a small construction flaw): each exceedance adds Δx_j0 = ⟨F �
 exceedance_excess`, interpolated on its log-spaced grid of thresholds). The offset shifts the
 valve's null: the loop must hold a null-bias current i_nb (`null_bias_current`, from the model's
 steady valve) which the integrator supplies; failure is declared when |i_nb| reaches the
-integrator authority ``controller.integ_limit`` (4 mA), at the offset `critical_offset` (≈ 21 µm
-for the nominal pair, inside the 30.5 µm nozzle stop and the ±100 µm range of ``x_j0``).
+integrator authority ``controller.integ_limit`` (4 mA), at the offset `critical_offset` of the
+unit's own valve (≈ 21 µm for the nominal pair; every offset inside the ±100 µm range of ``x_j0``).
+
+**Why each unit's own.** i_nb ≈ K_f,net x_j0/(r_j K_t) with the net stiffness K_f,net =
+K_a + k_w r_f² − K_m, a difference in which the magnetic stiffness K_m ∝ M0² is the larger
+part: the ±3 % band of the magnet MMF (configs/tolerances.toml) moves i_nb per µm by −38/+39 %
+(1.19 and 2.65 mA at 10 µm against 1.91 mA nominal). The 20 actuators of seed 20261214's fleet
+reach 4 mA between 14.7 and 34.9 µm; with the nominal critical offset for all, they would be
+declared failed at null biases from 2.5 to 5.7 mA. Past the 30.5 µm nozzle stop the jet of an
+unpowered valve rests on its stop; at null it is centred. ``critical_source = "constant"`` in the
+mode's table restores one offset (``critical_m``) for every unit.
 """
 
 from __future__ import annotations
@@ -34,20 +43,23 @@ def flight_offset(excess_n, threshold_n, compliance_k):
     return e / compliance_k
 
 
-def spool_null_position(params: PairParams, offset_m, currents):
-    """Steady spool position of actuator 0's valve at ``currents`` with extra jet offset [m]."""
+@jax.jit
+def spool_null_position(params: PairParams, offset_m, currents, actuator=0):
+    """Steady spool position of the valve of ``actuator`` at ``currents`` with extra jet offset [m]."""
     from ..responses import valve_static
 
     p = eqx.tree_at(lambda q: q.actuators.first_stage.x_j0, params, params.actuators.first_stage.x_j0 + offset_m)
-    x_v, _ = valve_static(p, currents)
+    x_v, _ = valve_static(p, currents, actuator=actuator)
     return x_v
 
 
-def null_bias_current(params: PairParams, offset_m: float, span_a: float = 6.0e-3, n: int = 25) -> float:
-    """The current that centres the spool (x_v = 0) with jet offset ``offset_m``: the null bias
-    [A], by linear interpolation of the steady x_v(i) on a grid of ``n`` currents over ±span."""
+def null_bias_current(params: PairParams, offset_m: float, span_a: float = 8.0e-3, n: int = 33,
+                      actuator: int = 0) -> float:
+    """The current that centres the spool (x_v = 0) of ``actuator``'s valve with jet offset
+    ``offset_m``: the null bias [A], by linear interpolation of the steady x_v(i) on a grid of
+    ``n`` currents over ±span."""
     i = np.linspace(-span_a, span_a, n)
-    x = np.asarray(spool_null_position(params, offset_m, jnp.asarray(i, params.dtype)))
+    x = np.asarray(spool_null_position(params, jnp.asarray(offset_m, params.dtype), jnp.asarray(i, params.dtype), actuator))
     j = np.nonzero(np.diff(np.sign(x)) != 0)[0]
     if j.size == 0:
         raise ValueError(f"the spool does not cross null for |i| <= {span_a} A at offset {offset_m} m")
@@ -55,16 +67,24 @@ def null_bias_current(params: PairParams, offset_m: float, span_a: float = 6.0e-
     return float(i[j] - x[j] * (i[j + 1] - i[j]) / (x[j + 1] - x[j]))
 
 
-def critical_offset(params: PairParams, grid_m=np.linspace(2e-6, 28e-6, 14)) -> float:
+CRITICAL_GRID_M = tuple(float(v) for v in np.linspace(2e-6, 50e-6, 25))
+"""Offsets on which `critical_offset` looks for the integrator authority [m] (2 µm apart)."""
+
+
+def critical_offset(params: PairParams, actuator: int = 0, grid_m=CRITICAL_GRID_M) -> float:
     """The jet offset whose null bias reaches the integrator authority ``controller.integ_limit``
-    [m] (interpolated on ``grid_m``; the offsets stay inside the 30.5 µm nozzle stop)."""
+    on ``actuator``'s valve [m]: |i_nb| on ``grid_m`` in increasing order up to the first point at
+    or above the limit, then linear interpolation (i_nb is linear in the offset within 0.5 % over
+    the grid's 2 µm steps)."""
     limit = float(params.controller.integ_limit)
-    nb = np.array([abs(null_bias_current(params, float(o))) for o in grid_m])
-    j = np.nonzero(nb >= limit)[0]
-    if j.size == 0:
-        raise ValueError(f"null bias stays below {limit} A up to an offset of {grid_m[-1]} m")
-    j = j[0]
-    return float(grid_m[j - 1] + (grid_m[j] - grid_m[j - 1]) * (limit - nb[j - 1]) / (nb[j] - nb[j - 1]))
+    prev = (0.0, abs(null_bias_current(params, 0.0, actuator=actuator)))
+    for o in grid_m:
+        nb = abs(null_bias_current(params, float(o), actuator=actuator))
+        if nb >= limit:
+            o0, nb0 = prev
+            return float(o0 + (float(o) - o0) * (limit - nb0) / (nb - nb0))
+        prev = (float(o), nb)
+    raise ValueError(f"null bias stays below {limit} A up to an offset of {grid_m[-1]} m")
 
 
 class JetPipeDistortion(AbstractFault):
@@ -83,7 +103,13 @@ class JetPipeDistortion(AbstractFault):
     field: ClassVar[str] = "jet_offset_m"
     measure: ClassVar[str] = "gust"
     failure_fraction: ClassVar[float] = 1.0
-    max_size: ClassVar[float] = 30.0e-6
+    max_size: ClassVar[float] = CRITICAL_GRID_M[-1]
+    critical_constant: ClassVar[str] = "critical_m"
+
+    @classmethod
+    def unit_critical(cls, params: PairParams, actuator: int) -> float:
+        """`critical_offset` of this unit's valve [m]."""
+        return critical_offset(params, actuator)
 
     def growth(self, size, usage):
         return size + flight_offset(usage["gust_excess_n"], self.threshold_n, self.compliance_k)
@@ -116,5 +142,6 @@ DEFAULTS: dict[str, tuple[float, float, float, str]] = {
     "threshold_n": (1.5e3, 1.0e3, 6.4e4, "gust-load threshold F_th of a permanent deformation [N]"),
     "compliance_n_per_m": (1.0e12, 1.0e6, 1.0e14, "median k_jp: gust excess per metre of offset [N/m]"),
     "compliance_cv": (0.3, 0.0, 2.0, "unit-to-unit coefficient of variation of k_jp (lognormal) [-]"),
-    "critical_m": (21.3e-6, 1.0e-6, 30.0e-6, "offset whose null bias reaches the integrator authority (critical_offset) [m]"),
+    "critical_m": (21.3e-6, 1.0e-6, 50.0e-6, "offset whose null bias reaches the integrator authority on the nominal pair "
+                   "(critical_offset); every unit's with critical_source = \"constant\" [m]"),
 }

@@ -4,9 +4,10 @@ the failure status (the interface the campaign calls, `ehsa_jax.fleet`).
 - `FaultModels`: the four fault models (`SpringCrack`, `MagnetDemagnetization`,
   `JetPipeDistortion`, `RodEndWear`) of one aircraft, every leaf ``(2,)`` per actuator (``(A, 2)``
   in a fleet).
-- `sample_fault_models(key, spec, n_aircraft, dtype)`: which aircraft and actuator carry which mode
-  (`ehsa_jax.faults.config.FaultSpec`), onset flights, initial sizes and growth constants;
-  `healthy_models(n_aircraft, dtype)`: no mode anywhere.
+- `sample_fault_models(key, spec, n_aircraft, dtype, fleet)`: which aircraft and actuator carry
+  which mode (`ehsa_jax.faults.config.FaultSpec`), onset flights, initial sizes, growth constants
+  and, given the fleet's parameters, each carrier's own critical size where the mode's is a
+  property of the unit (`unit_criticals`); `healthy_models(n_aircraft, dtype)`: no mode anywhere.
 - `grow(models, faults, usage, flight_usage, flight_index)`: one aircraft's `FaultState` after
   flight ``flight_index`` from that flight's usage measures (``flight_usage``, from
   `ehsa_jax.fleet.state.flight_usage`); the accumulated ``usage`` is not needed by these laws.
@@ -93,8 +94,13 @@ def _actuators(key, m: ModeSpec, n_aircraft: int) -> np.ndarray:
     return np.stack([first, ~first], axis=1)
 
 
-def sample_fault_models(key, spec: FaultSpec, n_aircraft: int, dtype) -> FaultModels:
-    """Draw the fleet's fault models (module doc), leaves ``(A, 2)``; deterministic in ``key``."""
+def sample_fault_models(key, spec: FaultSpec, n_aircraft: int, dtype, fleet: PairParams | None = None) -> FaultModels:
+    """Draw the fleet's fault models (module doc), leaves ``(A, 2)``; deterministic in ``key``.
+
+    ``fleet``: the fleet's parameters (leading axis A): each carrier of a mode with
+    ``critical_source = "unit"`` gets the critical size of its own valve (`unit_criticals`).
+    Without it every carrier keeps the mode's critical constant.
+    """
     k_assign, k_act, k_const = jax.random.split(key, 3)
     carriers = assign_aircraft(k_assign, spec, n_aircraft)
     act_keys = jax.random.split(k_act, len(MODES))
@@ -105,7 +111,29 @@ def sample_fault_models(key, spec: FaultSpec, n_aircraft: int, dtype) -> FaultMo
         keys = jax.random.split(const_keys[j], n_aircraft)
         cls = CLASSES[name]
         models[name] = jax.vmap(lambda k, p, cls=cls, m=m: cls.sample(k, m, p, dtype))(keys, present)
-    return FaultModels(**models)
+    models = FaultModels(**models)
+    return models if fleet is None else unit_criticals(models, spec, fleet)
+
+
+def unit_criticals(models: FaultModels, spec: FaultSpec, fleet: PairParams) -> FaultModels:
+    """``models`` with the critical size of every carrier of a mode with ``critical_source =
+    "unit"`` replaced by that of its own valve, `AbstractFault.unit_critical` of its aircraft's
+    parameters in ``fleet`` (leading axis A) and its actuator [unit of the mode's size]; computed in
+    float64 where JAX has it enabled (a float32 fleet's sizes then differ from its own arithmetic's
+    by ≈ 1e-6 relative)."""
+    from ..params import astype
+
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    for name, m in zip(MODES, spec.modes):
+        if m.critical_source != "unit":
+            continue
+        mode = getattr(models, name)
+        present = np.asarray(mode.present)
+        crit = np.array(mode.critical)
+        for a, j in zip(*np.nonzero(present)):
+            crit[a, j] = CLASSES[name].unit_critical(astype(jax.tree.map(lambda x: x[a], fleet), dtype), int(j))
+        models = eqx.tree_at(lambda t: getattr(t, name).critical, models, jnp.asarray(crit, mode.critical.dtype))
+    return models
 
 
 def healthy_models(n_aircraft: int, dtype) -> FaultModels:
@@ -146,5 +174,5 @@ def fault_status(models: FaultModels, faults: FaultState) -> dict:
     return dict(size_pct=100.0 * size / crit, failed=failed, health=health)
 
 
-__all__ = ["FaultModels", "sample_fault_models", "healthy_models", "grow", "apply_faults", "fault_status", "T_VARS",
+__all__ = ["FaultModels", "sample_fault_models", "unit_criticals", "healthy_models", "grow", "apply_faults", "fault_status", "T_VARS",
            "default_constants"]

@@ -220,8 +220,8 @@ class FaultLaws:
     - ``status(models, faults) -> dict(size_pct (2, 4) [% of critical], failed (2, 4) bool,
       health (2,) int32: 0 healthy, 1 degrading, 2 failed)``.
     - ``apply(params, faults) -> PairParams`` for one pair.
-    - ``healthy_models(n_aircraft, dtype)`` and ``sample_models(key, spec, n_aircraft, dtype)`` (None
-      when no fault model is available).
+    - ``healthy_models(n_aircraft, dtype)`` and ``sample_models(key, spec, n_aircraft, dtype, fleet)``
+      (None when no fault model is available; ``fleet``: the fleet's parameters or None).
     - ``usage_measures(modes) -> tuple`` the usage measure groups the laws of ``modes`` read
       (`ehsa_jax.faults.usage_measures`; None: every group).
     """
@@ -697,9 +697,11 @@ def initial(cfg: CampaignConfig, nominal: PairParams, faults=None) -> tuple[Pair
     return fleet, init_state(k_flights, cfg.aircraft, cfg.jnp_dtype, faults)
 
 
-def fault_models(cfg: CampaignConfig, campaign: FaultCampaign, laws: FaultLaws):
+def fault_models(cfg: CampaignConfig, campaign: FaultCampaign, laws: FaultLaws, nominal: PairParams | None = None):
     """The fault models ``(A, 2)`` of fault campaign ``campaign`` (its index k in ``cfg.faults``
-    picks the key ``fold_in(key(seed), FAULT_KEY + k)``).
+    picks the key ``fold_in(key(seed), FAULT_KEY + k)``). Given ``nominal``, the carriers of a mode
+    whose critical size is a property of the unit get their own (`ehsa_jax.faults.unit_criticals`,
+    from the fleet of `initial`).
 
     **Raises:** `ConfigError` when no fault model is available (`ehsa_jax.faults` missing).
     """
@@ -708,7 +710,24 @@ def fault_models(cfg: CampaignConfig, campaign: FaultCampaign, laws: FaultLaws):
                           "ehsa_jax.faults is not available)")
     k = cfg.faults.index(campaign)
     key = jax.random.fold_in(jax.random.key(cfg.seed), FAULT_KEY + k)
-    return laws.sample_models(key, campaign.spec, cfg.aircraft, cfg.jnp_dtype)
+    fleet = None if nominal is None else initial(cfg, nominal)[0]
+    return laws.sample_models(key, campaign.spec, cfg.aircraft, cfg.jnp_dtype, fleet)
+
+
+def unit_critical_identity(fc: FaultCampaign | None, models) -> dict:
+    """The per-unit critical sizes of a fault campaign's carriers (`fault_models`), by mode, for
+    its identity: computed from the units' parameters rather than read from the configuration,
+    they decide when its aircraft fail (6 significant digits; empty where every mode's critical
+    size is a constant)."""
+    out = {}
+    if fc is None or models is None:
+        return out
+    for m in fc.spec.modes:
+        if m.name in fc.modes and m.critical_source == "unit":
+            mode = getattr(models, m.name)
+            present = np.asarray(mode.present)
+            out[m.name] = [f"{float(v):.6g}" for v in np.asarray(mode.critical)[present]]
+    return out
 
 
 def _restore_without_usage_flight(ckpt, like_at, check):
@@ -806,9 +825,10 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
     if campaign not in (None, "healthy"):
         fc = cfg.faults[names.index(campaign)]
         return _run_one(cfg, nominal, None if root is None else root / "faults" / fc.name, fc=fc,
-                        models=fault_models(cfg, fc, laws) if models is None else models, faults0=faults0, **common)
+                        models=fault_models(cfg, fc, laws, nominal) if models is None else models, faults0=faults0,
+                        **common)
     todo = [] if campaign == "healthy" else list(cfg.faults)
-    sampled = [fault_models(cfg, fc, laws) for fc in todo]  # before any flight: a missing fault model fails early
+    sampled = [fault_models(cfg, fc, laws, nominal) for fc in todo]  # before any flight: a missing fault model fails early
     res = _run_one(cfg, nominal, root, fc=None, models=laws.healthy_models(cfg.aircraft, cfg.jnp_dtype),
                    faults0=faults0, **common)
     for fc, m in zip(todo, sampled):
@@ -831,8 +851,10 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     faulty = np.zeros((cfg.aircraft,), bool)
     if fc is not None:  # the aircraft that carry a fault: the campaign ends when all have failed
         faulty = np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
-    identity = _identity(cfg, fc, nominal)
+    identity = _identity(cfg, fc, nominal, models)
     legacy = _legacy_identity(cfg, fc)  # before the chunk of the fault campaign replaces cfg.chunk
+    if unit_critical_identity(fc, models):  # folders of that layout were flown with constant critical sizes
+        legacy = None
     cfg = dataclasses.replace(cfg, chunk=cfg.chunk_of(fc))
     stop = cap if stop_after is None else min(stop_after, cap)
     if stop % cfg.chunk:
@@ -1034,7 +1056,8 @@ def _pair_digest(nominal: PairParams) -> str:
     return h.hexdigest()
 
 
-def _identity(cfg: CampaignConfig, fc: FaultCampaign | None = None, nominal: PairParams | None = None) -> str:
+def _identity(cfg: CampaignConfig, fc: FaultCampaign | None = None, nominal: PairParams | None = None,
+              models=None) -> str:
     """What must match for a resume: everything that decides this campaign's flights, and nothing else.
 
     The configuration (chunking included; not ``checkpoint_every`` or ``checkpoint_keep``); the
@@ -1043,7 +1066,9 @@ def _identity(cfg: CampaignConfig, fc: FaultCampaign | None = None, nominal: Pai
     healthy campaign leaves out the ``[faults]`` tables and the fault campaigns (it flies none), so
     adding or changing a fault campaign keeps a finished healthy fleet; a fault campaign keeps the
     ``[faults]`` tables, its own entry and its index in the list (its fault models are drawn from
-    ``fold_in(key(seed), FAULT_KEY + index)``, `fault_models`), not the other campaigns' entries.
+    ``fold_in(key(seed), FAULT_KEY + index)``, `fault_models`), not the other campaigns' entries, and
+    the critical sizes its carriers got from their own valves (`unit_critical_identity`; absent where
+    they are constants of the configuration).
     """
     src = json.loads(cfg.source) if cfg.source else {}
     camp = src.get("campaign", {})
@@ -1058,4 +1083,7 @@ def _identity(cfg: CampaignConfig, fc: FaultCampaign | None = None, nominal: Pai
              dtype=cfg.dtype, warmup_s=cfg.warmup_s, spreads=[dataclasses.astuple(b) for b in cfg.spreads],
              pair=None if nominal is None else _pair_digest(nominal),
              campaign=None if fc is None else dict(fc.identity(), index=index))
+    crit = unit_critical_identity(fc, models)
+    if crit:
+        d["campaign"]["unit_critical"] = crit
     return json.dumps(d, sort_keys=True, default=str)

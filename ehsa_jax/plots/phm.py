@@ -3,7 +3,7 @@ prognoses of each fault case (matplotlib, Agg backend, saved to file).
 
 - `plot_trends`: one case's health indicator against flight hours for each actuator that carries
   the fault, the healthy fleet's actuators in grey, the baseline's normal band, each actuator's first
-  detection and its end of life (paper Figs. 9–10, 14, 17, 19).
+  detection and its end of life (paper Figs. 9–10, 14, 17, 19), over the faulty actuators' lives.
 - `report_figures`: every figure of the report: the trends of each case, the α-λ plot and the RUL
   pdfs of each case's units (`ehsa_jax.plots.prognosis`; paper Figs. 11, 12, 15, 18, 20).
 """
@@ -47,6 +47,11 @@ def plot_trends(path, series, detections, feature: str, mode_idx: int, n_baselin
             ax.axvline(s.truth.t_eol_fh, color=line.get_color(), ls=":", lw=1)
     ax.axhspan(float(np.median(lo)), float(np.median(hi)), color="C2", alpha=0.15,
                label="baseline 95 % band (median actuator)")
+    # The healthy actuators fly on long after the faulty ones have failed (the rod-end campaign's
+    # siblings over a whole bearing life): the axis covers the faulty lives, which the figure is about.
+    ends = [float(s.t_fh[-1]) for s in series if s.truth.mode == mode_idx and len(s.t_fh)]
+    if ends:
+        ax.set_xlim(0.0, 1.04 * max(ends))
     ax.set_xlabel("flight hours [FH]")
     ax.set_ylabel(f"{feature} health indicator [{unit}]")
     ax.set_title(title or f"{MODES[mode_idx]}: {feature} (▼ first detection, {TECHNIQUES[technique]}; ⋮ failure)")
