@@ -826,10 +826,15 @@ def test_fault_campaigns_give_carriers_their_own_critical_size_and_record_it(qui
 
     cfg, nominal = quick
     laws = fleet.fault_laws()
-    fc = cfg.faults[0]
-    assert fc.modes == ("demagnetization",) and fc.spec.mode("demagnetization").critical_source == "unit"
+    fc_const = cfg.faults[0]
+    assert fc_const.modes == ("demagnetization",) and fc_const.spec.mode("demagnetization").critical_source == "constant"
+    modes = tuple(dataclasses.replace(x, critical_source="unit") if x.name == "demagnetization" else x
+                  for x in fc_const.spec.modes)
+    fc = dataclasses.replace(fc_const, spec=dataclasses.replace(fc_const.spec, modes=modes))
+    cfg_const, cfg = cfg, dataclasses.replace(cfg, faults=(fc,) + cfg.faults[1:])
     m = CMP.fault_models(cfg, fc, laws, nominal)
-    plain = CMP.fault_models(cfg, fc, laws)
+    plain = CMP.fault_models(cfg_const, fc_const, laws, nominal)
+    assert all(np.array_equal(u, v) for u, v in zip(jax.tree.leaves(plain), jax.tree.leaves(CMP.fault_models(cfg, fc, laws))))
     fleet_p = CMP.initial(cfg, nominal)[0]
     crit, present = np.asarray(m.demagnetization.critical), np.asarray(m.demagnetization.present)
     assert present.any()
@@ -841,10 +846,6 @@ def test_fault_campaigns_give_carriers_their_own_critical_size_and_record_it(qui
     assert ident["unit_critical"] == {"demagnetization": [f"{float(v):.6g}" for v in crit[present]]}
     assert CMP._identity(cfg, fc, nominal, plain) != CMP._identity(cfg, fc, nominal, m)
     # with the configured constant for every unit the identity is the one of before
-    modes = tuple(dataclasses.replace(x, critical_source="constant") if x.name == "demagnetization" else x
-                  for x in fc.spec.modes)
-    fc_const = dataclasses.replace(fc, spec=dataclasses.replace(fc.spec, modes=modes))
-    cfg_const = dataclasses.replace(cfg, faults=(fc_const,) + cfg.faults[1:])
     assert "unit_critical" not in json.loads(CMP._identity(cfg_const, fc_const, nominal, plain))["campaign"]
 
 

@@ -14,7 +14,8 @@ the faults appear and the constants of each law (parsed and validated at load ti
     paris_c = 1.0e-9          # any constant of the mode's law (its DEFAULTS), else the default
     [faults.jet_pipe]
     critical_source = "unit"  # demagnetization and jet_pipe: the critical size of each unit's own
-                              # valve (default), or "constant": the mode's critical constant for all
+                              # valve, or "constant": the mode's critical constant for all (default:
+                              # DEFAULT_CRITICAL_SOURCE, "unit" for the jet pipe only)
 
 A mode without a sub-table is carried by no aircraft. Errors are `ConfigError` naming the key.
 """
@@ -40,6 +41,11 @@ UNIT_CRITICAL_MODES: frozenset[str] = frozenset(
     name for name, cls in (("demagnetization", demagnetization.MagnetDemagnetization),
                            ("jet_pipe", jet_pipe.JetPipeDistortion)) if cls.critical_constant is not None)
 """Modes whose critical size can be each unit's own (`ehsa_jax.faults.base.AbstractFault.unit_critical`)."""
+DEFAULT_CRITICAL_SOURCE: dict[str, str] = {"jet_pipe": "unit", "demagnetization": "constant"}
+"""The jet pipe fails where its own valve's null bias reaches the integrator authority (the law's
+definition); the demagnetization at one loss-of-control number of the nominal pair, as the paper
+states it: with each unit's own, the baseline-relative indicators cannot see a unit's margin, and
+the demagnetization case degraded on both seeds measured (docs/design.md, "Failure margins")."""
 ONSET_MIN, ONSET_MAX = 50, 60
 
 
@@ -48,7 +54,7 @@ class ModeSpec:
     """One mode: ``aircraft`` (1-based, or None to draw ``count``), ``actuator``, onset window
     (flight indices, inclusive), the law's ``constants`` and ``critical_source`` ("unit": the
     critical size of each carrier's own valve, for the modes of `UNIT_CRITICAL_MODES`;
-    "constant": the mode's critical constant for every carrier)."""
+    "constant": the mode's critical constant for every carrier; default `DEFAULT_CRITICAL_SOURCE`)."""
 
     name: str
     aircraft: tuple[int, ...] | None = None
@@ -137,7 +143,7 @@ def _mode(name: str, d: Any, where: str, onset: tuple[int, int], n_aircraft: int
             k_max = k.replace("_min", "_max")
             if k_max in consts and consts[k] > consts[k_max]:
                 raise ConfigError(f"{where}.{k} = {consts[k]} exceeds {k_max} = {consts[k_max]}")
-    source = "unit" if name in UNIT_CRITICAL_MODES else "constant"
+    source = DEFAULT_CRITICAL_SOURCE.get(name, "constant")
     if "critical_source" in d:
         source = d["critical_source"]
         if source not in CRITICAL_SOURCES:

@@ -14,11 +14,13 @@ r"""Torque-motor magnet demagnetization by over-temperature (the paper §11.5; d
   current limit no longer gives the rod the speed the flight control computer may command (its
   command rate limit, 0.1 m/s by default): no-load rod speed from the model's own steady valve
   (`ehsa_jax.responses.valve_static`) at the magnet temperature of the rig (40 °C). Failure is
-  declared at 80 % of it (the paper). It is computed on each carrier's own valve
-  (`MagnetDemagnetization.unit_critical`): that flow scales with M0 (1 − D), so the ±3 % band of
-  the magnet MMF alone moves it by ≈ ±0.027, and the 20 actuators of seed 20261214's fleet range
-  from 0.076 to 0.150 (nominal 0.124). ``critical_source = "constant"`` in the mode's table
-  restores the one value ``critical`` for every unit.
+  declared at 80 % of it (the paper). By default one number, that of the nominal pair
+  (``critical``), for every unit, as the paper states it. ``critical_source = "unit"`` in the
+  mode's table computes it on each carrier's own valve (`MagnetDemagnetization.unit_critical`):
+  that flow scales with M0 (1 − D), so the ±3 % band of the magnet MMF alone moves it by
+  ≈ ±0.027, and the 20 actuators of seed 20261214's fleet range from 0.076 to 0.150. A weak
+  magnet then fails at a small D, where its indicators have moved little (docs/design.md,
+  "Failure margins", has what that did to the case).
 """
 
 from __future__ import annotations
@@ -134,5 +136,5 @@ DEFAULTS: dict[str, tuple[float, float, float, str]] = {
     "rate": (4.8e-8, 0.0, 1.0, "median m_th [1/(K s)]: ≈ 60 flights from onset to failure at T0 = 300 K"),
     "rate_cv": (0.3, 0.0, 2.0, "unit-to-unit coefficient of variation of m_th (lognormal) [-]"),
     "critical": (0.124, 0.01, 0.95, "loss-of-control demagnetization of the nominal pair (loss_of_control_demag); "
-                 "every unit's with critical_source = \"constant\" [-]"),
+                 "every unit's unless critical_source = \"unit\" [-]"),
 }
