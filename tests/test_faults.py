@@ -575,6 +575,29 @@ def test_sampling_is_deterministic_and_assigns_as_configured():
     assert np.mean(cc) == pytest.approx(1e-9, rel=0.05) and np.std(cc) / np.mean(cc) == pytest.approx(0.3, rel=0.12)
 
 
+def test_sampling_is_the_same_with_and_without_float64():
+    """The carriers, onsets and constants do not depend on ``jax_enable_x64`` (on in the tests, off
+    in the command line): a float32 draw in a fresh process without float64 equals this one."""
+    import json
+    import subprocess
+    import sys
+
+    table = {"crack": {"count": 3}, "jet_pipe": {"count": 2, "actuator": "random"}, "backlash": {"aircraft": [10]}}
+    code = (
+        "import json, sys, jax, jax.numpy as jnp, numpy as np\n"
+        "from ehsa_jax import faults as FLT\n"
+        "assert not jax.config.jax_enable_x64\n"
+        "spec = FLT.parse_faults(json.loads(sys.argv[1]), n_aircraft=10)\n"
+        "m = FLT.sample_fault_models(jax.random.key(11), spec, 10, jnp.float32)\n"
+        "print(json.dumps([np.asarray(x).tolist() for x in jax.tree.leaves(m)]))\n")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(table)], capture_output=True, text=True, check=True)
+    theirs = json.loads(out.stdout.strip().splitlines()[-1])
+    m = FLT.sample_fault_models(jax.random.key(11), FLT.parse_faults(table, n_aircraft=10), 10, jnp.float32)
+    ours = [np.asarray(x).tolist() for x in jax.tree.leaves(m)]
+    assert np.asarray(m.present).any(axis=2).sum() == 6
+    assert ours == theirs
+
+
 @pytest.mark.parametrize("table,match", [
     ({"crak": {}}, r"faults\.crak: unknown key"),
     ({"crack": {"count": 3, "paris_m": 9.0}}, r"faults\.crack\.paris_m = 9\.0: allowed range"),

@@ -79,7 +79,7 @@ def assign_aircraft(key, spec: FaultSpec, n_aircraft: int) -> np.ndarray:
             pool = np.nonzero(~out.any(axis=1))[0] if spec.exclusive else np.arange(n_aircraft)
             if m.count > pool.size:
                 raise ValueError(f"faults.{m.name}.count = {m.count}: only {pool.size} aircraft left to carry it")
-            pick = np.asarray(jax.random.permutation(keys[j], pool.size))[: m.count]
+            pick = np.asarray(jax.random.permutation(keys[j], jnp.arange(pool.size, dtype=jnp.int32)))[: m.count]
             out[pool[pick], j] = True
     return out
 
@@ -90,7 +90,8 @@ def _actuators(key, m: ModeSpec, n_aircraft: int) -> np.ndarray:
         return np.ones((n_aircraft, 2), bool)
     if m.actuator in ("1", "2"):
         return np.broadcast_to(np.arange(2) == int(m.actuator) - 1, (n_aircraft, 2)).copy()
-    first = np.asarray(jax.random.bernoulli(key, 0.5, (n_aircraft,)))
+    # p as float32: its dtype sets the uniform's, so the draw is the same with or without float64 enabled
+    first = np.asarray(jax.random.bernoulli(key, jnp.float32(0.5), (n_aircraft,)))
     return np.stack([first, ~first], axis=1)
 
 
