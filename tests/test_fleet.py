@@ -843,7 +843,7 @@ def test_fault_campaigns_give_carriers_their_own_critical_size_and_record_it(qui
         assert crit[a, j] == pytest.approx(own, rel=1e-6)
         assert crit[a, j] != pytest.approx(float(plain.demagnetization.critical[a, j]), rel=1e-3)
     ident = json.loads(CMP._identity(cfg, fc, nominal, m))["campaign"]
-    assert ident["unit_critical"] == {"demagnetization": [f"{float(v):.6g}" for v in crit[present]]}
+    assert ident["unit_critical"] == {"demagnetization": [f"{float(v):.4g}" for v in crit[present]]}
     assert CMP._identity(cfg, fc, nominal, plain) != CMP._identity(cfg, fc, nominal, m)
     # with the configured constant for every unit the identity is the one of before
     assert "unit_critical" not in json.loads(CMP._identity(cfg_const, fc_const, nominal, plain))["campaign"]

@@ -717,8 +717,9 @@ def fault_models(cfg: CampaignConfig, campaign: FaultCampaign, laws: FaultLaws, 
 def unit_critical_identity(fc: FaultCampaign | None, models) -> dict:
     """The per-unit critical sizes of a fault campaign's carriers (`fault_models`), by mode, for
     its identity: computed from the units' parameters rather than read from the configuration,
-    they decide when its aircraft fail (6 significant digits; empty where every mode's critical
-    size is a constant)."""
+    they decide when its aircraft fail (empty where every mode's critical size is a constant). Four
+    significant digits: computed in float64 where JAX has it and in float32 where not, the sizes
+    agree to ≈ 1e-6, which the identity must not tell apart."""
     out = {}
     if fc is None or models is None:
         return out
@@ -726,7 +727,7 @@ def unit_critical_identity(fc: FaultCampaign | None, models) -> dict:
         if m.name in fc.modes and m.critical_source == "unit":
             mode = getattr(models, m.name)
             present = np.asarray(mode.present)
-            out[m.name] = [f"{float(v):.6g}" for v in np.asarray(mode.critical)[present]]
+            out[m.name] = [f"{float(v):.4g}" for v in np.asarray(mode.critical)[present]]
     return out
 
 
