@@ -382,6 +382,12 @@ def test_critical_sizes_are_those_of_each_units_own_valve():
         v = DM.rod_speed_at_limit(q, jnp.asarray([d]), 313.15, j)
         assert float(v[0]) == pytest.approx(0.1, rel=0.03)
     assert FLT.SpringCrack.unit_critical(q, 0) is None and FLT.RodEndWear.unit_critical(q, 0) is None
+    # the modes the [faults] table lets take a per-unit critical size are those whose law has one
+    from ehsa_jax.faults.config import UNIT_CRITICAL_MODES
+    from ehsa_jax.faults.models import CLASSES
+
+    assert UNIT_CRITICAL_MODES == {m for m, c in CLASSES.items() if c.unit_critical.__func__ is not
+                                   FLT.AbstractFault.unit_critical.__func__}
 
 
 def test_sampled_carriers_get_their_own_critical_size_given_the_fleet():

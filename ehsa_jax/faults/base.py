@@ -75,7 +75,6 @@ class AbstractFault(eqx.Module):
     measure: ClassVar[str]  # the usage measure its growth law reads (`usage.MEASURES`)
     failure_fraction: ClassVar[float]
     max_size: ClassVar[float]
-    critical_constant: ClassVar[str | None] = None  # the constant a per-unit critical size replaces
 
     @classmethod
     def unit_critical(cls, params: PairParams, actuator: int) -> float | None:

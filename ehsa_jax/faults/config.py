@@ -37,15 +37,13 @@ MODE_DEFAULTS: dict[str, dict[str, tuple[float, float, float, str]]] = {
 }
 ACTUATORS = ("random", "1", "2", "both")
 CRITICAL_SOURCES = ("unit", "constant")
-UNIT_CRITICAL_MODES: frozenset[str] = frozenset(
-    name for name, cls in (("demagnetization", demagnetization.MagnetDemagnetization),
-                           ("jet_pipe", jet_pipe.JetPipeDistortion)) if cls.critical_constant is not None)
-"""Modes whose critical size can be each unit's own (`ehsa_jax.faults.base.AbstractFault.unit_critical`)."""
 DEFAULT_CRITICAL_SOURCE: dict[str, str] = {"jet_pipe": "unit", "demagnetization": "constant"}
-"""The jet pipe fails where its own valve's null bias reaches the integrator authority (the law's
+"""The modes whose critical size can be each unit's own (their `ehsa_jax.faults.base.AbstractFault.
+unit_critical`) and the default of each. The jet pipe fails where its own valve's null bias reaches the integrator authority (the law's
 definition); the demagnetization at one loss-of-control number of the nominal pair, as the paper
 states it: with each unit's own, the baseline-relative indicators cannot see a unit's margin, and
 the demagnetization case degraded on both seeds measured (docs/design.md, "Failure margins")."""
+UNIT_CRITICAL_MODES: frozenset[str] = frozenset(DEFAULT_CRITICAL_SOURCE)
 ONSET_MIN, ONSET_MAX = 50, 60
 
 

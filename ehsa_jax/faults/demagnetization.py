@@ -97,7 +97,6 @@ class MagnetDemagnetization(AbstractFault):
     measure: ClassVar[str] = "magnet"
     failure_fraction: ClassVar[float] = 0.8
     max_size: ClassVar[float] = 0.9
-    critical_constant: ClassVar[str] = "critical"
 
     @classmethod
     def unit_critical(cls, params: PairParams, actuator: int) -> float:

@@ -104,7 +104,6 @@ class JetPipeDistortion(AbstractFault):
     measure: ClassVar[str] = "gust"
     failure_fraction: ClassVar[float] = 1.0
     max_size: ClassVar[float] = CRITICAL_GRID_M[-1]
-    critical_constant: ClassVar[str] = "critical_m"
 
     @classmethod
     def unit_critical(cls, params: PairParams, actuator: int) -> float:
