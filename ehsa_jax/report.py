@@ -556,6 +556,43 @@ def seeds_summary(runs: dict[int, dict]) -> dict:
                 by_seed=runs, wall_s=float(sum(r["wall_s"] for r in runs.values())))
 
 
+def seeds_markdown(summary: dict) -> str:
+    """The table of every seed (`seeds_summary`) as Markdown: per case and figure, the target, each
+    seed's value, the mean over seeds and on how many seeds the target is met; then the false
+    alarms on the healthy fleet and the classification accuracy per seed."""
+    runs = summary["by_seed"]
+    seeds = list(runs)
+    first = runs[seeds[0]]
+    head = " | ".join(str(s) for s in seeds)
+    lines = [f"# Results over seeds {', '.join(str(s) for s in seeds)} — {first['config']} (config {summary['config_hash']})",
+             "", f"| case | figure | target | {head} | mean | met |", "|---" * (len(seeds) + 5) + "|"]
+    for mode in first["cases"]:
+        cases = [runs[s]["cases"].get(mode, {}) for s in seeds]
+        lines.append(f"| {mode} | indicator | | " + " | ".join(str(c.get("feature", "—")) for c in cases) + " | | |")
+        for k, (name, unit, spec) in _METRIC_LABELS.items():
+            target = TARGETS.get(mode, {}).get(k)
+            vals = [c.get(k) for c in cases]
+            finite = [v for v in vals if v is not None and np.isfinite(v)]
+            mean = float(np.mean(finite)) if finite else None
+            if target is None:
+                tgt, met = "—", ""
+            else:
+                tgt = f"{'≤' if k == 'detection_size_pct' else '≥'} {_fmt(target, spec)}"
+                met = f"{sum(bool(c.get('targets', {}).get(k, {}).get('met')) for c in cases)}/{len(seeds)}"
+            label = f"{name} [{unit}]" if unit else name
+            lines.append(f"| {mode} | {label} | {tgt} | " + " | ".join(_fmt(v, spec) for v in vals) +
+                         f" | {_fmt(mean, spec)} | {met} |")
+    fa = [(runs[s]["false_alarms_per_1000fh"].get("groups") or {}).get("healthy_fleet", {}).get("per_1000fh") for s in seeds]
+    lines.append("| all | false alarms, healthy fleet [per 1000 FH] | 0 | " + " | ".join(_fmt(v, ".2f") for v in fa) +
+                 f" | | {sum(v == 0.0 for v in fa)}/{len(seeds)} |")
+    acc = [runs[s].get("classification_accuracy") for s in seeds]
+    target = first.get("classification_target", CLASSIFICATION_TARGET)
+    lines.append(f"| all | classification accuracy | ≥ {target} | " + " | ".join(_fmt(v, ".3f") for v in acc) +
+                 f" | | {sum(v is not None and v >= target for v in acc)}/{len(seeds)} |")
+    lines += ["", "Each seed's own table follows.", ""]
+    return "\n".join(lines)
+
+
 def _jsonable(x: Any):
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
@@ -572,6 +609,37 @@ def _jsonable(x: Any):
 
 def _fmt(v, spec=".1f"):
     return "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
+
+
+_METRIC_LABELS = {"detection_size_pct": ("detection size", "% crit.", ".1f"), "ph_fh": ("PH", "FH", ".0f"),
+                  "ra_mean": ("RA", "", ".3f"), "cra": ("CRA", "", ".3f")}
+
+
+def _shortfall(key: str, target: float, value) -> str:
+    """How far ``value`` misses ``target``: ``"RA 0.743 < 0.880, short by 0.137"`` (``"not computed"`` if missing)."""
+    name, unit, spec = _METRIC_LABELS[key]
+    unit = f" {unit}" if unit else ""
+    if value is None or not np.isfinite(value):
+        return f"{name} not computed (target {_fmt(target, spec)}{unit})"
+    if key == "detection_size_pct":
+        return f"{name} {_fmt(value, spec)} > {_fmt(target, spec)}{unit}, over by {_fmt(value - target, spec)}{unit}"
+    return f"{name} {_fmt(value, spec)} < {_fmt(target, spec)}{unit}, short by {_fmt(target - value, spec)}{unit}"
+
+
+def missed_targets(r: dict) -> list[str]:
+    """Every missed target of one seed's results, with the amount: ``["crack: RA 0.743 < 0.880, short by 0.137", ...]``."""
+    out = []
+    for mode, c in r["cases"].items():
+        for k, t in c.get("targets", {}).items():
+            if not t["met"]:
+                out.append(f"{mode}: {_shortfall(k, t['target'], c.get(k))}")
+    acc, target = r.get("classification_accuracy"), r.get("classification_target", CLASSIFICATION_TARGET)
+    if acc is None or not acc >= target:
+        out.append(f"classification accuracy {_fmt(acc, '.3f')} < {target}")
+    healthy = (r.get("false_alarms_per_1000fh", {}).get("groups") or {}).get("healthy_fleet")
+    if healthy is not None and healthy.get("per_1000fh", 0.0) > 0.0:
+        out.append(f"false alarms on the healthy fleet {_fmt(healthy['per_1000fh'], '.2f')} per 1000 FH > 0")
+    return out
 
 
 def _fa_groups(fa: dict) -> str:
@@ -601,6 +669,8 @@ def results_markdown(r: dict) -> str:
         lines.append(f"| {mode} | {c['feature']} [{c['feature_unit']}] | {c['detected']} | "
                      f"{cell('detection_size_pct', '.1f')} | {_fmt(c['detection_delay_fh'], '.0f')} | "
                      f"{cell('ph_fh', '.0f')} | {cell('ra_mean', '.3f')} | {cell('cra', '.3f')} |")
+    missed = missed_targets(r)
+    lines += ["", "Targets missed (the paper's figures are the floor): " + ("; ".join(missed) + "." if missed else "none.")]
     models = [f"{mode}: {', '.join(c.get('degradation') or ['none'])}" for mode, c in r["cases"].items()]
     lines += ["", "Degradation model (trend: symbolic regression + RLS; jump: compound Poisson, "
               "docs/design.md): " + "; ".join(models) + "."]

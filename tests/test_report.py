@@ -70,6 +70,45 @@ def test_markdown_marks_met_and_missed_targets():
     assert "crack: checks every 5, windows every 5 flights, until a fault passes 0.01 % of critical" in line
 
 
+def _seed_result(seed, ra, det, accuracy=0.97, healthy_fa=0.0):
+    case = dict(feature="gain_m_a", feature_unit="%", detected="3/3", detection_size_pct=det,
+                detection_delay_fh=40.0, ph_fh=60.0, ra_mean=ra, cra=0.9)
+    case["targets"] = R._check_targets("crack", case)
+    fa = dict(total=healthy_fa, per_technique={"band": healthy_fa}, monitored_fh=5000.0,
+              groups={"healthy_fleet": dict(per_1000fh=healthy_fa, monitored_fh=5000.0)})
+    return dict(config="x", config_hash="h", seed=seed, cases={"crack": case}, n_baseline=100,
+                false_alarms_per_1000fh=fa, classification_accuracy=accuracy, classification_target=0.95,
+                confusion_matrix=None, wall_s=1.0, timings=dict(campaigns_wall_s=1.0))
+
+
+def test_missed_targets_state_the_amount():
+    r = _seed_result(1, ra=0.743, det=16.0, accuracy=0.9, healthy_fa=0.5)
+    missed = R.missed_targets(r)
+    assert "crack: RA 0.743 < 0.880, short by 0.137" in missed
+    assert "crack: detection size 16.0 > 15.3 % crit., over by 0.7 % crit." in missed
+    assert "classification accuracy 0.900 < 0.95" in missed
+    assert "false alarms on the healthy fleet 0.50 per 1000 FH > 0" in missed
+    assert not any("CRA" in m or "PH" in m for m in missed)  # 0.9 >= 0.845, 60 >= 44
+    line = next(ln for ln in R.results_markdown(r).splitlines() if ln.startswith("Targets missed"))
+    assert line.startswith("Targets missed (the paper's figures are the floor): crack: detection size 16.0 > 15.3")
+    assert "; crack: RA 0.743 < 0.880, short by 0.137;" in line
+    assert "Targets missed (the paper's figures are the floor): none." in R.results_markdown(_seed_result(2, 0.9, 12.0))
+
+
+def test_seeds_table_holds_every_seed_the_mean_and_the_seeds_that_meet_each_target():
+    runs = {7: _seed_result(7, ra=0.90, det=12.0), 8: _seed_result(8, ra=0.70, det=16.0, healthy_fa=1.0),
+            9: _seed_result(9, ra=0.95, det=10.0)}
+    md = R.seeds_markdown(R.seeds_summary(runs))
+    rows = {tuple(c.strip() for c in ln.split("|")[1:3]): [c.strip() for c in ln.split("|")[3:-1]]
+            for ln in md.splitlines() if ln.startswith("| crack") or ln.startswith("| all")}
+    assert rows[("crack", "RA")] == ["≥ 0.880", "0.900", "0.700", "0.950", "0.850", "2/3"]
+    assert rows[("crack", "detection size [% crit.]")] == ["≤ 15.3", "12.0", "16.0", "10.0", "12.7", "2/3"]
+    assert rows[("crack", "CRA")][-1] == "3/3"
+    assert rows[("all", "false alarms, healthy fleet [per 1000 FH]")][-1] == "2/3"
+    assert rows[("all", "classification accuracy")][-1] == "3/3"
+    assert "seeds 7, 8, 9" in md.splitlines()[0]
+
+
 @pytest.mark.slow
 def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
     res = R.run("quick", tmp_path, progress=False)

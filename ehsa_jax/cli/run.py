@@ -68,8 +68,9 @@ def run(args) -> int:
         rep.mkdir(parents=True, exist_ok=True)
         summary = R.seeds_summary(runs)
         (rep / "results.json").write_text(json.dumps(R._jsonable(summary), indent=1))
-        (rep / "results.md").write_text("\n".join(R.results_markdown(r) for r in runs.values()))
+        (rep / "results.md").write_text("\n".join([R.seeds_markdown(summary), *(R.results_markdown(r) for r in runs.values())]))
         print(f"report over seeds {seeds}: {rep / 'results.json'}")
+        print(R.seeds_markdown(summary))
     for s, r in runs.items():
         print(R.results_markdown(r))
     return 0
