@@ -180,6 +180,32 @@ def _campaigns(cfg, nominal, out: Path, progress: bool):
         campaigns_wall_s=wall, healthy=res.timings, **{f"fault_{k}": r.timings for k, r in res.faults.items()})
 
 
+def _campaign_walls(timings: dict) -> dict:
+    """Per campaign: its wall time in this run [s], the flights it flew in this run and those it
+    holds (restored ones included), and the aircraft flown."""
+    out = {}
+    for key, t in timings.items():
+        if not isinstance(t, dict):
+            continue
+        name = key.removeprefix("fault_")
+        held = int(t.get("flights_flown", 0))
+        out[name] = dict(wall_s=float(t.get("wall_s", float("nan"))), flights_this_run=held - int(t.get("resumed_from", 0)),
+                         flights=held, aircraft=int(t.get("aircraft_flown", 0)))
+    return out
+
+
+def _campaigns_line(r: dict) -> str:
+    """``campaigns 370 s (healthy 120 s, 100 flights × 10 aircraft; ...)``; the total alone without the parts."""
+    total = f"campaigns {r['timings']['campaigns_wall_s']:.0f} s"
+    parts = r["timings"].get("campaigns")
+    if not parts:
+        return total
+    return total + " (" + "; ".join(
+        f"{name} {_fmt(c['wall_s'], '.0f')} s, {c['flights_this_run']} flights × {c['aircraft']} aircraft" +
+        (f" flown, {c['flights']} held" if c["flights_this_run"] != c["flights"] else "")
+        for name, c in parts.items()) + ")"
+
+
 def _n_baseline(cfg, phm: PHMSettings) -> int:
     if phm.n_baseline is not None:
         return phm.n_baseline
@@ -495,7 +521,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
         classification=cls, classification_target=CLASSIFICATION_TARGET,
         selection=table, chosen_features=chosen, confounders=confounders, denoising=denoising,
         schedules=record_schedules(cfg),
-        timings=dict(campaigns_wall_s=timings["campaigns_wall_s"]),
+        timings=dict(campaigns_wall_s=timings["campaigns_wall_s"], campaigns=_campaign_walls(timings)),
         wall_s=time.perf_counter() - t_start,
     )
     rep = out / "report"
@@ -699,5 +725,5 @@ def results_markdown(r: dict) -> str:
     if r.get("schedules"):
         lines += ["", _schedule_line(r["schedules"])]
     lines += ["", f"Baseline: {r['n_baseline']} check points per actuator. Wall time {r['wall_s']:.0f} s "
-              f"(campaigns {r['timings']['campaigns_wall_s']:.0f} s).", ""]
+              f"({_campaigns_line(r)}).", ""]
     return "\n".join(lines)

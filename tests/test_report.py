@@ -109,6 +109,19 @@ def test_seeds_table_holds_every_seed_the_mean_and_the_seeds_that_meet_each_targ
     assert "seeds 7, 8, 9" in md.splitlines()[0]
 
 
+def test_campaign_wall_times_and_flights_per_part():
+    timings = dict(campaigns_wall_s=30.0,
+                   healthy=dict(wall_s=10.0, flights_flown=100, aircraft_flown=10),
+                   fault_crack=dict(wall_s=20.0, flights_flown=300, resumed_from=120, aircraft_flown=3))
+    parts = R._campaign_walls(timings)
+    assert parts == dict(healthy=dict(wall_s=10.0, flights_this_run=100, flights=100, aircraft=10),
+                         crack=dict(wall_s=20.0, flights_this_run=180, flights=300, aircraft=3))
+    line = R._campaigns_line(dict(timings=dict(campaigns_wall_s=30.0, campaigns=parts)))
+    assert line == ("campaigns 30 s (healthy 10 s, 100 flights × 10 aircraft; "
+                    "crack 20 s, 180 flights × 3 aircraft flown, 300 held)")
+    assert R._campaigns_line(dict(timings=dict(campaigns_wall_s=30.0))) == "campaigns 30 s"
+
+
 @pytest.mark.slow
 def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
     res = R.run("quick", tmp_path, progress=False)
@@ -123,6 +136,10 @@ def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
               "config_hash"):
         assert k in data
     assert data["seed"] == res["seed"]
+    parts = data["timings"]["campaigns"]
+    assert set(parts) == {"healthy", *MODES}  # configs/quick.toml: one campaign per mode, named for it
+    assert all(c["flights_this_run"] == c["flights"] > 0 and c["wall_s"] > 0 for c in parts.values())
+    assert sum(c["wall_s"] for c in parts.values()) <= data["timings"]["campaigns_wall_s"] * 1.001
     for f in data["figures"]:
         assert (rep / f).is_file()
     assert any(f.startswith("trend_") for f in data["figures"])

@@ -811,7 +811,9 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
 
     **Returns:** `CampaignResult`; ``timings`` holds ``compile_s``, ``simulate_s`` (and the wall time
     of each chunk, ``chunk_wall_s``), ``checkpoint_s``, ``dataset_s``, ``write_s`` [s] and the
-    numbers of ``dense_chunks`` and ``sparse_chunks``.
+    numbers of ``dense_chunks`` and ``sparse_chunks``, ``flights_flown`` (the flights the campaign
+    holds, restored ones included; ``resumed_from`` those restored), ``aircraft_flown`` and
+    ``wall_s``, the campaign's whole wall time in this call [s].
     """
     laws = fault_laws() if laws is None else laws
     if shard is not None:
@@ -846,6 +848,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
 
     from .dataset import build_dataset
 
+    t_start = time.perf_counter()
     name = "healthy" if fc is None else fc.name
     cap = cfg.flights if fc is None else fc.max_flights
     lead = jax.process_index() == 0  # the one process that writes the shared files and reports
@@ -978,6 +981,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     timings["aircraft_flown"] = n_a
     timings["usage_measures"] = list(measures) if measures is not None else None
     timings["flights_flown"] = int(done)
+    timings["wall_s"] = time.perf_counter() - t_start
     return CampaignResult(dataset=ds, state=state, fleet=fleet, results=results, timings=timings,
                           n_devices=1 if mesh is None else mesh.devices.size, name=name, models=models,
                           units=members + 1)
