@@ -598,8 +598,7 @@ def seeds_markdown(summary: dict) -> str:
         for k, (name, unit, spec) in _METRIC_LABELS.items():
             target = TARGETS.get(mode, {}).get(k)
             vals = [c.get(k) for c in cases]
-            finite = [v for v in vals if v is not None and np.isfinite(v)]
-            mean = float(np.mean(finite)) if finite else None
+            mean = summary["cases"][mode][k]["mean"]
             if target is None:
                 tgt, met = "—", ""
             else:
@@ -663,7 +662,7 @@ def missed_targets(r: dict) -> list[str]:
     if acc is None or not acc >= target:
         out.append(f"classification accuracy {_fmt(acc, '.3f')} < {target}")
     healthy = (r.get("false_alarms_per_1000fh", {}).get("groups") or {}).get("healthy_fleet")
-    if healthy is not None and healthy.get("per_1000fh", 0.0) > 0.0:
+    if healthy is not None and (healthy.get("per_1000fh") or 0.0) > 0.0:
         out.append(f"false alarms on the healthy fleet {_fmt(healthy['per_1000fh'], '.2f')} per 1000 FH > 0")
     return out
 
