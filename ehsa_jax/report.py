@@ -177,17 +177,14 @@ def _campaigns(cfg, nominal, out: Path, progress: bool):
     if res.dataset is None or any(r.dataset is None for r in res.faults.values()):
         raise RuntimeError("a campaign did not finish")
     return res.dataset, {k: r.dataset for k, r in res.faults.items()}, dict(
-        campaigns_wall_s=wall, healthy=res.timings, **{f"fault_{k}": r.timings for k, r in res.faults.items()})
+        campaigns_wall_s=wall, campaigns={"healthy": res.timings, **{k: r.timings for k, r in res.faults.items()}})
 
 
-def _campaign_walls(timings: dict) -> dict:
-    """Per campaign: its wall time in this run [s], the flights it flew in this run and those it
-    holds (restored ones included), and the aircraft flown."""
+def _campaign_walls(per_campaign: dict) -> dict:
+    """Per campaign (``{name: run_campaign's timings}``): its wall time in this run [s], the flights
+    it flew in this run and those it holds (restored ones included), and the aircraft flown."""
     out = {}
-    for key, t in timings.items():
-        if not isinstance(t, dict):
-            continue
-        name = key.removeprefix("fault_")
+    for name, t in per_campaign.items():
         held = int(t.get("flights_flown", 0))
         out[name] = dict(wall_s=float(t.get("wall_s", float("nan"))), flights_this_run=held - int(t.get("resumed_from", 0)),
                          flights=held, aircraft=int(t.get("aircraft_flown", 0)))
@@ -521,7 +518,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
         classification=cls, classification_target=CLASSIFICATION_TARGET,
         selection=table, chosen_features=chosen, confounders=confounders, denoising=denoising,
         schedules=record_schedules(cfg),
-        timings=dict(campaigns_wall_s=timings["campaigns_wall_s"], campaigns=_campaign_walls(timings)),
+        timings=dict(campaigns_wall_s=timings["campaigns_wall_s"], campaigns=_campaign_walls(timings["campaigns"])),
         wall_s=time.perf_counter() - t_start,
     )
     rep = out / "report"

@@ -110,10 +110,9 @@ def test_seeds_table_holds_every_seed_the_mean_and_the_seeds_that_meet_each_targ
 
 
 def test_campaign_wall_times_and_flights_per_part():
-    timings = dict(campaigns_wall_s=30.0,
-                   healthy=dict(wall_s=10.0, flights_flown=100, aircraft_flown=10),
-                   fault_crack=dict(wall_s=20.0, flights_flown=300, resumed_from=120, aircraft_flown=3))
-    parts = R._campaign_walls(timings)
+    per_campaign = dict(healthy=dict(wall_s=10.0, flights_flown=100, aircraft_flown=10),
+                        crack=dict(wall_s=20.0, flights_flown=300, resumed_from=120, aircraft_flown=3))
+    parts = R._campaign_walls(per_campaign)
     assert parts == dict(healthy=dict(wall_s=10.0, flights_this_run=100, flights=100, aircraft=10),
                          crack=dict(wall_s=20.0, flights_this_run=180, flights=300, aircraft=3))
     line = R._campaigns_line(dict(timings=dict(campaigns_wall_s=30.0, campaigns=parts)))
