@@ -732,20 +732,26 @@ def test_sparse_chunk_generates_only_the_flown_records_and_they_equal_the_full_o
     _, sparse = CMP.chunk_function(cfg, CMP.HEALTHY_LAWS, window_slots=(0,), check_slots=(1,))(fl, None, st)
     np.testing.assert_array_equal(np.asarray(sparse["has_w"]), [[True, False]] * 2)
     np.testing.assert_array_equal(np.asarray(sparse["has_c"]), [[False, True]] * 2)
-    # the flown records' inputs are generated apart from the usage scan (another compilation): equal
-    # to float32 round-off
+    # the flown records' inputs come from the same scan as the full schedule's, restricted to the
+    # records: a check needs no usage track, so a check and its features are the full schedule's to
+    # the last bit
     for name, flown, skipped in (("W_w", 0, 1), ("W_c", 1, 0)):
-        np.testing.assert_allclose(np.asarray(sparse[name][:, flown]), np.asarray(full[name][:, flown]), rtol=1e-6)
+        np.testing.assert_array_equal(np.asarray(sparse[name][:, flown]), np.asarray(full[name][:, flown]))
         assert np.all(np.asarray(sparse[name][:, skipped]) == 0.0)
-    # features: a last-bit input difference becomes an occasional one-LSB difference in the quantised
-    # loop (test_sharded_campaign_equals_unsharded: < 5e-3 of the column scale over a campaign's
-    # records); here a column holds one flight's records, so its scale is smaller: 1e-2
-    for name, flown in (("moments_w", 0), ("moments_c", 1)):
-        pick = lambda m: jax.tree.map(lambda a: a[:, flown], m)  # noqa: E731
-        for a, b in zip(F.derive(pick(sparse[name])), F.derive(pick(full[name]))):
-            for key in b:
-                x, y = np.asarray(a[key]), np.asarray(b[key])
-                assert np.max(np.abs(x - y)) <= 1e-2 * max(float(np.max(np.abs(y))), 1e-30), (name, key)
+    pick = lambda m, flown: jax.tree.map(lambda a: a[:, flown], m)  # noqa: E731
+    for a, b in zip(F.derive(pick(sparse["moments_c"], 1)), F.derive(pick(full["moments_c"], 1))):
+        for key in b:
+            np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]), err_msg=f"moments_c {key}")
+    # a window shares its flight's track with the usage measures, which the full schedule computes
+    # in the same scan and the sparse one prunes; the other fusion moves the last bit of the fluid
+    # temperature along the track (1 ulp in about an eighth of the samples), and the quantised loop
+    # turns that into an occasional one-LSB difference (test_sharded_campaign_equals_unsharded:
+    # < 5e-3 of the column scale over a campaign's records); here a column holds one flight's
+    # records, so its scale is smaller: 1e-2
+    for a, b in zip(F.derive(pick(sparse["moments_w"], 0)), F.derive(pick(full["moments_w"], 0))):
+        for key in b:
+            x, y = np.asarray(a[key]), np.asarray(b[key])
+            assert np.max(np.abs(x - y)) <= 1e-2 * max(float(np.max(np.abs(y))), 1e-30), ("moments_w", key)
     # the usage/fault phase does not depend on the records flown (to round-off: another compilation)
     for a, b in zip(jax.tree.leaves((sparse["usage"], sparse["summary"])), jax.tree.leaves((full["usage"], full["summary"]))):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)

@@ -25,9 +25,10 @@ step per controller tick for hundreds of systems instead of tens. Memory is boun
 jitted function, compiled once per schedule variant. (Generating the scenarios of all flights of a
 chunk in one vmap instead of the scan measured slower here, 90 vs 51 s per chunk of the paper
 campaign.) Under a reduced schedule (below) the scan generates the usage alone, and the records'
-inputs are generated apart for the flights that fly them (`check_records` needs no usage track; a
-window flight's track is drawn again from its key: the same numbers), so memory and work follow the
-records flown, not the chunk.
+inputs are generated apart for the flights that fly them, by the same scan restricted to those
+flights and to the records (JAX prunes the usage measures it does not return; a window flight's
+track is drawn again from its key), so memory and work follow the records flown, not the chunk, and
+a record has the same inputs to the last bit under either schedule.
 
 **Campaigns.** `run_campaign` runs the healthy campaign (``campaign.flights`` flights of every
 aircraft, no fault) and then every run-to-failure campaign of ``[[faults.campaign]]``
@@ -557,13 +558,15 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         # the check start times are the flight's own (its check is drawn from its own key)
         per["t_c"] = jax.vmap(jax.vmap(lambda k: S.preflight_conditions(
             _flight_keys(k)[2], cfg.scenario, cfg.jnp_dtype)["t_start_s"]))(flight_keys)
-    # A sparse schedule's records: generated for the flights that fly them only, (S, A, ...).
-    if window_slots is not None:
-        idx = np.asarray(window_slots, np.int32)
-        per.update(jax.vmap(jax.vmap(lambda k, f: window_records(k, f, cfg), in_axes=(0, None)))(
-            flight_keys[idx], flights[idx]))
-    if check_slots is not None:
-        per.update(jax.vmap(jax.vmap(lambda k: check_records(k, cfg)))(flight_keys[np.asarray(check_slots, np.int32)]))
+    # A sparse schedule's records: generated for the flights that fly them only, (S, A, ...), by the
+    # same scan as the full schedule's (JAX prunes the usage it does not return), so that a record
+    # flown under either schedule gets the same inputs to the last bit.
+    record_keys = {"win", "key_w", "W_w", "t_w", "check", "key_c", "W_c"}
+    for slots, windows in ((window_slots, True), (check_slots, False)):
+        if slots is not None:
+            idx = np.asarray(slots, np.int32)
+            rec = scenarios(flight_keys[idx], flights[idx], windows, not windows)
+            per.update({k: v for k, v in rec.items() if k in record_keys})
     state, grown = jax.lax.scan(one_flight, eqx.tree_at(lambda st: st.key, state, key_next), per.pop("inc"))
     per.update(grown)
     per["usage_flight"] = jnp.broadcast_to(usage_flight[:, None], (n_c, n_a))
