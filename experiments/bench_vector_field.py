@@ -12,6 +12,9 @@ For B = 1, 100, 1000 systems (float32 as the simulator benchmark, or ``--f64``):
 
 Parameters and drive are arguments of the compiled functions, not constants of the trace.
 ``--breakdown``: the cost of each expensive subsystem at the largest batch (see `breakdown`).
+``--ops``: the field's arithmetic, counted on its jaxpr (see `op_counts`): the elementwise
+operations on batch-sized arrays per evaluation, by primitive and by the model function that
+issues them, and the element-operations per system they make.
 The state is the rest state moved by realistic amounts (positions, pressures, velocities) and
 the drive a loaded, moving operating point, so that no branch of the smooth functions is
 favoured. Figures are the median of ``--repeats`` runs of the CPU time of this process; pin it
@@ -177,6 +180,52 @@ def breakdown(params, batch: int, repeats: int, n_field: int = 200):
     return out
 
 
+_LAYOUT_PRIMITIVES = {"broadcast_in_dim", "reshape", "slice", "concatenate", "squeeze", "convert_element_type",
+                      "transpose", "copy"}
+
+
+def op_counts(params, batch: int = 1000) -> dict:
+    """The field's arithmetic per evaluation, from its jaxpr at batch ``batch``.
+
+    Counts the operations whose output holds at least ``batch`` elements (those that run once per
+    system; parameter-only arithmetic is excluded), layout operations excluded, nested calls
+    (``jnp.where``, ``clip``) walked into. Each is attributed to the innermost user function on
+    its traceback (a nested call's operations to the function that made the call). ``element_ops_per_system``: the same operations weighted
+    by their output size over ``batch`` (an operation on both actuators counts 2).
+    """
+    from jax._src import source_info_util as siu  # the traceback API behind jaxpr pretty-printing
+
+    y, drive, pe = operating_points(params, batch)
+    jaxpr = jax.make_jaxpr(_field_fn())(y, pe, drive).jaxpr
+    by_prim, by_fn = {}, {}
+    elem = 0
+
+    def where(e, outer):
+        frame = siu.user_frame(e.source_info.traceback) if e.source_info.traceback else None
+        return f"{os.path.basename(frame.file_name)}:{frame.function_name}" if frame else outer
+
+    def walk(jp, outer="?"):
+        nonlocal elem
+        for e in jp.eqns:
+            sub = e.params.get("jaxpr") or e.params.get("call_jaxpr")
+            if sub is not None:  # jnp.where, clip, ...: their operations belong to the caller
+                walk(getattr(sub, "jaxpr", sub), where(e, outer))
+                continue
+            size = max((v.aval.size for v in e.outvars), default=0)
+            name = e.primitive.name
+            if size < batch or name in _LAYOUT_PRIMITIVES:
+                continue
+            fn = where(e, outer)
+            by_prim[name] = by_prim.get(name, 0) + 1
+            by_fn[fn] = by_fn.get(fn, 0) + 1
+            elem += size // batch
+
+    walk(jaxpr)
+    order = lambda d: dict(sorted(d.items(), key=lambda kv: -kv[1]))  # noqa: E731
+    return dict(ops_per_evaluation=sum(by_prim.values()), element_ops_per_system=elem,
+                by_primitive=order(by_prim), by_function=order(by_fn))
+
+
 def _participation(jac):
     """Eigenvalues and, for each, the state of largest participation |l_k r_k| (left/right vectors)."""
     lam, right = np.linalg.eig(jac)
@@ -244,6 +293,7 @@ def main(argv=None):
     ap.add_argument("--batches", default="1,100,1000")
     ap.add_argument("--eigen", action="store_true", help="print the fastest modes of the field instead")
     ap.add_argument("--breakdown", action="store_true", help="cost of each subsystem at the largest batch")
+    ap.add_argument("--ops", action="store_true", help="print the field's operation counts instead")
     args = ap.parse_args(argv)
     if args.eigen:
         for rec in eigen():
@@ -252,6 +302,9 @@ def main(argv=None):
     if args.f64:
         jax.config.update("jax_enable_x64", True)
     params = load_pair(dtype=jnp.float64 if args.f64 else jnp.float32)
+    if args.ops:
+        print(json.dumps(dict(section="vector_field_ops", **op_counts(params))), flush=True)
+        return
     for b in (int(s) for s in args.batches.split(",")):
         rec = dict(section="vector_field", batch=b, dtype="float64" if args.f64 else "float32",
                    affinity=sorted(os.sched_getaffinity(0)), **bench(params, b, args.repeats))
