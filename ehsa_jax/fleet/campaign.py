@@ -27,8 +27,10 @@ chunk in one vmap instead of the scan measured slower here, 90 vs 51 s per chunk
 campaign.) Under a reduced schedule (below) the scan generates the usage alone, and the records'
 inputs are generated apart for the flights that fly them, by the same scan restricted to those
 flights and to the records (JAX prunes the usage measures it does not return; a window flight's
-track is drawn again from its key), so memory and work follow the records flown, not the chunk, and
-a record has the same inputs to the last bit under either schedule.
+track is drawn again from its key), so memory and work follow the records flown, not the chunk. A
+check then has the same inputs to the last bit under either schedule; a window's track is fused with
+the usage measures under the full schedule only, which moved its fluid temperature by one ulp in
+522 of 4,000 samples on the test campaign (its features agree to round-off: tests/test_fleet.py).
 
 **Campaigns.** `run_campaign` runs the healthy campaign (``campaign.flights`` flights of every
 aircraft, no fault) and then every run-to-failure campaign of ``[[faults.campaign]]``
@@ -559,7 +561,7 @@ def run_chunk(fleet: PairParams, models, state: FleetState, *, cfg: CampaignConf
         per["t_c"] = jax.vmap(jax.vmap(lambda k: S.preflight_conditions(
             _flight_keys(k)[2], cfg.scenario, cfg.jnp_dtype)["t_start_s"]))(flight_keys)
     # A sparse schedule's records: generated for the flights that fly them only, (S, A, ...), by the
-    # same scan as the full schedule's (JAX prunes the usage it does not return), so that a record
+    # same scan as the full schedule's (JAX prunes the usage it does not return), so that a check
     # flown under either schedule gets the same inputs to the last bit.
     record_keys = {"win", "key_w", "W_w", "t_w", "check", "key_c", "W_c"}
     for slots, windows in ((window_slots, True), (check_slots, False)):
