@@ -190,8 +190,9 @@ def op_counts(params, batch: int = 1000) -> dict:
     Counts the operations whose output holds at least ``batch`` elements (those that run once per
     system; parameter-only arithmetic is excluded), layout operations excluded, nested calls
     (``jnp.where``, ``clip``) walked into. Each is attributed to the innermost user function on
-    its traceback (a nested call's operations to the function that made the call). ``element_ops_per_system``: the same operations weighted
-    by their output size over ``batch`` (an operation on both actuators counts 2).
+    its traceback (a nested call's operations to the function that made the call).
+    ``element_ops_per_system``: the same operations weighted by their output size over ``batch``
+    (an operation on both actuators counts 2).
     """
     from jax._src import source_info_util as siu  # the traceback API behind jaxpr pretty-printing
 
