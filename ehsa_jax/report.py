@@ -46,6 +46,13 @@ CRA and PH at least the value (no PH is given for the jet pipe)."""
 
 CLASSIFICATION_TARGET = 0.95
 
+EVENT_DRIVEN: dict[str, str] = {
+    "jet_pipe": "the jet pipe is bent by gusts past a threshold, a few severe-turbulence flights carrying most of a "
+                "life's growth (docs/model.md §3.3): near the end of a life the true RUL goes to zero while the wait for "
+                "the next gust does not, so RA is unbounded below; its coverage and CRPS score it as well",
+}
+"""Cases whose life ends at a memoryless event: RA has no lower bound there (the report says so)."""
+
 DEVELOPMENT_SEEDS: tuple[int, ...] = (20261214, 20261215, 20261216)
 """The seeds every setting of configs/paper.toml and the package's defaults was chosen on
 (docs/design.md, "The PHM system"); an evaluation never draws them."""
@@ -75,11 +82,7 @@ def load_run_config(path: str | Path):
     from .fleet.config import parse_campaign
     from .phm.settings import parse_phm
 
-    path = Path(path)
-    if not path.suffix and len(path.parts) == 1 and not path.exists():
-        from .config import CONFIG_DIR
-
-        path = CONFIG_DIR / f"{path}.toml"
+    path = _resolve(path)
     doc = load_toml(path)
     try:
         phm = parse_phm(doc.pop("phm", None))
@@ -167,9 +170,39 @@ def _study(cfg, nominal, phm, out: Path, progress: bool, log):
     return study, units, timings
 
 
+def report_identity(config_path: Path, seed: int, figures: bool) -> str:
+    """What a finished report must match to be reused: the configuration file's bytes, the seed,
+    whether it has figures, and the source of the code that computes it (the report, the PHM room
+    and the diagnosis and prognosis techniques), so that no change of code or settings reuses a stale
+    report."""
+    h = hashlib.sha256()
+    h.update(Path(config_path).read_bytes())
+    h.update(f"seed={int(seed)} figures={bool(figures)}".encode())
+    root = Path(__file__).resolve().parent
+    for sub in ("report.py", "phm", "diagnostics", "prognosis", "faults/onboard.py"):
+        for f in sorted((root / sub).rglob("*.py")) if (root / sub).is_dir() else [root / sub]:
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _resolve(config: str | Path) -> Path:
+    path = Path(config)
+    if not path.suffix and len(path.parts) == 1 and not path.exists():
+        from .config import CONFIG_DIR
+
+        path = CONFIG_DIR / f"{path}.toml"
+    return path
+
+
 def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: bool = True, seed: int | None = None,
-        figures: bool = True, log=print) -> dict:
-    """The whole run for one seed (module doc); returns the ``results.json`` dict."""
+        figures: bool = True, log=print, reuse: bool = True) -> dict:
+    """The whole run for one seed (module doc); returns the ``results.json`` dict.
+
+    With ``reuse``, a finished report in ``out/report/results.json`` whose `report_identity` matches
+    (same configuration file, seed, figures and code) is returned as it is: a run killed after it
+    resumes there; a rerun after any change computes it again (the campaigns are reused by their own
+    identity, `ehsa_jax.fleet.run_campaign`)."""
     from . import phm as P
 
     t_start = time.perf_counter()
@@ -177,16 +210,27 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
     if seed is not None:
         cfg = dataclasses.replace(cfg, seed=int(seed))
     out = Path(out)
+    identity = report_identity(_resolve(config), cfg.seed, figures)
+    done = out / "report" / "results.json"
+    if reuse and done.is_file():
+        try:
+            prev = json.loads(done.read_text())
+        except (OSError, ValueError):
+            prev = {}
+        if prev.get("report_identity") == identity:
+            log(f"run: {done} is finished with this configuration, seed and code: reused")
+            return prev
     out.mkdir(parents=True, exist_ok=True)
     log(f"run: {config} (config {digest}), seed {cfg.seed}, output {out}")
     study, units, timings = _study(cfg, nominal, phm, out, progress, log)
     metrics = phm.metric_config()
     scored = P.score(study, metrics)
-    results = dict(config=str(config), config_hash=digest, seed=int(cfg.seed), n_baseline=study.system.n_baseline,
+    results = dict(config=str(config), config_hash=digest, report_identity=identity, seed=int(cfg.seed),
+                   n_baseline=study.system.n_baseline,
                    evaluation=phm.evaluation, test_aircraft=list(cfg.test_aircraft), metric_variants=metrics.variants(),
                    schedules=record_schedules(cfg), folds=_folds_json(study), scores=scored,
                    timings=dict(campaigns_wall_s=timings["campaigns_wall_s"], campaigns=_campaign_walls(timings["campaigns"]),
-                                evaluate_s=study.timings["evaluate_s"]))
+                                evaluate_s=study.timings["evaluate_s"], stages_s=study.timings["stages"]))
     results["table"] = table(P.pool({cfg.seed: scored}))
     results["test_split"] = table(P.pool({cfg.seed: _only_aircraft(scored, set(cfg.test_aircraft))}))
     rep = out / "report"
@@ -251,7 +295,7 @@ def _only_aircraft(scored: dict, aircraft: set) -> dict:
 
 def _folds_json(study) -> list[dict]:
     return [dict(name=f.name, evaluated=list(f.evaluated), training=list(f.training), chosen=f.chosen,
-                 directions=f.directions, train_rows=f.train_rows,
+                 directions=f.directions, train_rows=f.train_rows, timings=f.timings,
                  tables={m: [{k: v for k, v in r.items() if k in ("feature", "rank", "fitness", "unit")} for r in rows]
                          for m, rows in f.tables.items()}) for f in study.folds]
 
@@ -388,20 +432,31 @@ def table_markdown(t: dict, title: str) -> list[str]:
                          f"{_cell(pc.get('ra_mean'), '.3f')} | {_cell(pc.get('cra'), '.3f')} | "
                          f"{_cell(pc.get('coverage_50'), '.2f')} | {_cell(pc.get('coverage_90'), '.2f')} | "
                          f"{_cell(pc.get('crps_fh'), '.0f')} |")
+    events = [f"{m}: {why}" for m, why in EVENT_DRIVEN.items() if m in t["cases"]]
+    if events:
+        lines += ["", "Lives that end at a memoryless event: " + "; ".join(events) + "."]
     not_scored = [f"{p}/{m}: " + ", ".join(f"{k} ({v})" for k, v in pc["not_scored"].items())
                   for m, c in t["cases"].items() for p, pc in (c.get("prognosis") or {}).items() if pc and pc["not_scored"]]
     if not_scored:
         lines += ["", "Not scored: " + "; ".join(not_scored) + "."]
     fa = t["false_alarms"]
     tech = t["technique"]
-    lines += ["", "False alarms (alarm events on healthy points; rate and one-sided 95 % Poisson upper bound per 1000 "
-              "monitored aircraft-FH):", "", "| group | events | aircraft-FH | actuator-FH | operating FH | rate | upper 95 % |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "False alarms on healthy points (alarm events of the detector, and false diagnoses: healthy units the "
+              "system diagnosed with a fault, an alarm the classifier did not clear); rates and one-sided 95 % Poisson "
+              "upper bounds per 1000 monitored aircraft-FH:", "",
+              "| group | alarm events | rate (upper 95 %) | false diagnoses | rate (upper 95 %) | aircraft-FH | actuator-FH | "
+              "operating FH |", "|---|---|---|---|---|---|---|---|"]
     for g, b in list(fa["groups"].items()) + [("total (healthy fleet + siblings)", fa["total"])]:
-        lines.append(f"| {g.replace('_', ' ')} | {b['events'][tech]} | {_fmt(b['aircraft_fh'], '.0f')} | "
-                     f"{_fmt(b['actuator_fh'], '.0f')} | {_fmt(b['operating_fh'], '.0f')} | "
-                     f"{_fmt(b['per_1000_aircraft_fh'][tech], '.2f')} | {_fmt(b['upper95_per_1000_aircraft_fh'][tech], '.2f')} |")
-    lines += ["", "The before-onset points are the healthy campaign's flights of the same actuators: left out of the total."]
+        lines.append(f"| {g.replace('_', ' ')} | {b['events'][tech]} | {_fmt(b['per_1000_aircraft_fh'][tech], '.2f')} "
+                     f"({_fmt(b['upper95_per_1000_aircraft_fh'][tech], '.2f')}) | {b.get('false_diagnoses', 0)} | "
+                     f"{_fmt(b.get('false_diagnoses_per_1000_aircraft_fh'), '.2f')} "
+                     f"({_fmt(b.get('false_diagnoses_upper95_per_1000_aircraft_fh'), '.2f')}) | "
+                     f"{_fmt(b['aircraft_fh'], '.0f')} | {_fmt(b['actuator_fh'], '.0f')} | {_fmt(b['operating_fh'], '.0f')} |")
+    causes = [f"{g.replace('_', ' ')}: " + ", ".join(f"{k} {v}" for k, v in sorted(b.get("causes", {}).items()))
+              for g, b in fa["groups"].items() if b.get("causes")]
+    lines += ["", "The before-onset points are the healthy campaign's flights of the same actuators: left out of the total."
+              + (" Alarm events by the indicator farthest from its baseline at the alarm: " + "; ".join(causes) + "."
+                 if causes else "")]
     cl = t["classification"]
     lines += ["", f"Classification ({', '.join(cl['classes'])}): accuracy {_fmt(cl['accuracy_points'], '.3f')} over "
               f"{cl['n_points']} points (target ≥ {CLASSIFICATION_TARGET}), {_fmt(cl['accuracy_faulty_points'], '.3f')} on "

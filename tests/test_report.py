@@ -148,3 +148,38 @@ def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
     again = R.run("quick", tmp_path, progress=False, figures=False)
     assert again["table"]["cases"]["crack"]["detection_size_pct"] == res["table"]["cases"]["crack"]["detection_size_pct"]
     assert again["timings"]["campaigns_wall_s"] < res["timings"]["campaigns_wall_s"]
+
+
+@pytest.mark.slow
+def test_on_a_finished_small_campaign_no_units_truth_or_future_reaches_its_own_outputs(tmp_path):
+    """configs/quick.toml's campaigns: perturbing one carrier's truth leaves everything the system
+    produced for it unchanged to the last bit; changing its data after a cut leaves what it produced
+    before the cut unchanged; the test split held out sees nothing of itself either."""
+    import dataclasses
+
+    from ehsa_jax.phm.units import Unit
+    from test_evaluation import _outcome, _same
+
+    cfg, nominal, phm, _ = R.load_run_config("quick")
+    study, units, _ = R._study(cfg, nominal, phm, tmp_path, False, lambda s: None)
+    system = study.system
+    target = next(o for o in study.units if o.unit.role == "carrier" and o.diagnosis is not None)
+    u = target.unit
+    tr = u.series.truth
+    moved = dataclasses.replace(tr, size_pct=tr.size_pct * 0.7, t_onset_fh=tr.t_onset_fh - 1.0, t_eol_fh=tr.t_eol_fh + 3.0)
+    other = [Unit(dataclasses.replace(v.series, truth=moved), v.role, v.log) if v.key == u.key else v for v in units]
+    key = jax.random.key(cfg.seed)
+    _same(target, _outcome(EV.evaluate(system, other, key), u.key))
+    cut = target.diagnosis.decided + 2
+    x = u.series.x.copy()
+    x[cut:] *= 1.1
+    later = [Unit(dataclasses.replace(v.series, x=x), v.role, v.log) if v.key == u.key else v for v in units]
+    _same(target, _outcome(EV.evaluate(system, later, key), u.key), before=cut)
+    held = EV.evaluate(system, units, key, holdout=tuple(cfg.test_aircraft))
+    t = next(o for o in held.units if o.unit.aircraft in cfg.test_aircraft and o.unit.role == "carrier")
+    tt = t.unit.series.truth
+    moved = dataclasses.replace(tt, t_eol_fh=tt.t_eol_fh + 5.0, size_pct=tt.size_pct * 1.3)
+    other = [Unit(dataclasses.replace(v.series, truth=moved), v.role, v.log) if v.key == t.unit.key else v for v in units]
+    again = EV.evaluate(system, other, key, holdout=tuple(cfg.test_aircraft))
+    for o in held.units:
+        _same(o, _outcome(again, o.unit.key))

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..diagnostics import classifier as CL
+from ..prognosis.noise import default_float
 from ..diagnostics.indicators import ActuatorSeries, health_indicator
 from .stages import AbstractClassifier
 
@@ -45,12 +46,13 @@ class EvidenceMLP(AbstractClassifier):
         """The MLP fitted on the rows; they are padded with zero-weight rows to a multiple of
         `PAD_ROWS` (the same fit: a zero weight removes a row from the shift, the scale, the
         data error and its Hessian), so that training sets of about one size compile once."""
-        x, y, w = np.asarray(x), np.asarray(y), np.asarray(weights, float)
+        dtype = default_float()
+        x, y, w = np.asarray(x, dtype), np.asarray(y), np.asarray(weights, dtype)
         pad = -x.shape[0] % PAD_ROWS
-        x = np.concatenate([x, np.zeros((pad, x.shape[1]), x.dtype)])
+        x = np.concatenate([x, np.zeros((pad, x.shape[1]), dtype)])
         y = np.concatenate([y, np.zeros(pad, y.dtype)])
-        w = np.concatenate([w, np.zeros(pad)])
-        model, _ = CL.fit(key, jnp.asarray(x), jnp.asarray(y), len(self.classes), weights=jnp.asarray(w, x.dtype),
+        w = np.concatenate([w, np.zeros(pad, dtype)])
+        model, _ = CL.fit(key, jnp.asarray(x), jnp.asarray(y), len(self.classes), weights=jnp.asarray(w),
                           config=self.config)
         return model
 

@@ -135,7 +135,8 @@ class UnitOutcome:
     detected on; ``flags``, ``valid`` ``{technique: (N,) bool}``, ``first`` ``{technique: int}``
     (−1 none); ``proba`` ``(N, C)`` class probabilities of every point; ``diagnosis``;
     ``forecasts`` ``{prognoser: RULForecast}`` (rows from the diagnosis on); ``skipped``
-    ``{prognoser: reason}`` where a prognoser could not predict.
+    ``{prognoser: reason}`` where a prognoser could not predict; ``culprit`` ``(N,)`` the index in
+    ``monitored`` of the indicator farthest from its baseline at each point (an alarm's attribution).
     """
 
     unit: Unit
@@ -149,13 +150,14 @@ class UnitOutcome:
     diagnosis: Optional[Diagnosis] = None
     forecasts: dict = dataclasses.field(default_factory=dict)
     skipped: dict = dataclasses.field(default_factory=dict)
+    culprit: Optional[np.ndarray] = None
 
 
 @dataclasses.dataclass
 class FoldRecord:
     """One fold: its ``name``, the ``evaluated`` and ``training`` aircraft, the chosen indicators
-    ``{mode: indicator}``, the selection ``tables`` ``{mode: rows}``, the directions ``{mode: ±1}``
-    and the classifier's training rows per class."""
+    ``{mode: indicator}``, the selection ``tables`` ``{mode: rows}``, the directions ``{mode: ±1}``,
+    the classifier's training rows per class and the wall time of each stage [s]."""
 
     name: str
     evaluated: tuple
@@ -164,6 +166,7 @@ class FoldRecord:
     tables: dict
     directions: dict
     train_rows: dict
+    timings: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -214,8 +217,17 @@ class _Detections:
             for i, (u, v) in enumerate(zip(self.units, xs)):
                 n = v.shape[0]
                 out[u.key] = {name: (r.flags[i, :n], r.valid[i, :n], _first(r.flags[i, :n])) for name, r in per.items()}
+                out[u.key]["culprit"] = _culprit(v, sy.n_baseline)
             self.cache[monitored] = out
         return self.cache[monitored]
+
+
+def _culprit(x: np.ndarray, n_baseline: int) -> np.ndarray:
+    """Per point, the index of the monitored indicator farthest from its baseline in baseline standard
+    deviations ``(N,)``: which indicator an alarm is attributed to."""
+    b = x[:n_baseline]
+    sd = np.where(b.std(axis=0, ddof=1) > 0, b.std(axis=0, ddof=1), 1.0)
+    return np.argmax(np.abs(x - b.mean(axis=0)) / sd, axis=1)
 
 
 @eqx.filter_jit
@@ -322,6 +334,14 @@ def _fold(system: PHMSystem, units: Sequence[Unit], name: str, evaluated: tuple,
     train = [u for u in units if u.aircraft in training]
     evals = [u for u in units if u.aircraft in evaluated]
     nb = system.n_baseline
+    clock = {"t": time.perf_counter()}
+    timings: dict = {}
+
+    def lap(name):
+        now = time.perf_counter()
+        timings[name] = timings.get(name, 0.0) + now - clock["t"]
+        clock["t"] = now
+
     chosen, tables = {}, {}
     for mode in system.modes:
         m = system.mode_index(mode)
@@ -329,7 +349,9 @@ def _fold(system: PHMSystem, units: Sequence[Unit], name: str, evaluated: tuple,
         if len(carriers) >= 2:
             tables[mode], chosen[mode] = system.selector.select(carriers, mode, m, nb)
     monitored = tuple(dict.fromkeys(chosen[m] for m in system.modes if m in chosen))
+    lap("selection_s")
     dets = detections(monitored)
+    lap("detection_s")
     # the direction of each mode's indicator, from the training lives at failure
     directions = {}
     for mode, ind in chosen.items():
@@ -343,19 +365,22 @@ def _fold(system: PHMSystem, units: Sequence[Unit], name: str, evaluated: tuple,
     w = class_weights(y, len(system.classifier.classes))
     fitted = system.classifier.fit(k_cls, x, y, w)
     rec = FoldRecord(name=name, evaluated=evaluated, training=training, chosen=chosen, tables=tables,
-                     directions=directions, train_rows={c: int(np.sum(y == i)) for i, c in enumerate(system.classifier.classes)})
+                     directions=directions, train_rows={c: int(np.sum(y == i)) for i, c in enumerate(system.classifier.classes)},
+                     timings=timings)
     outcomes = []
     for u in evals:
         b = blind(u)
         proba = np.asarray(system.classifier.predict_proba(fitted, classification_rows(b.series, nb, correct=system.correct)))
-        d = dets[u.key]
+        lap("classification_s")
+        d = {t: v for t, v in dets[u.key].items() if t != "culprit"}
         flags = {t: v[0] for t, v in d.items()}
         out = UnitOutcome(unit=u, fold=name, indicators=dict(chosen), monitored=monitored, flags=flags,
                           valid={t: v[1] for t, v in d.items()}, first={t: v[2] for t, v in d.items()}, proba=proba,
-                          diagnosis=diagnose(flags[system.technique], proba, system.modes, system.class_points))
+                          diagnosis=diagnose(flags[system.technique], proba, system.modes, system.class_points),
+                          culprit=dets[u.key]["culprit"])
         if out.diagnosis is not None:
             _prognose(system, out, train, dets, chosen, directions, fits,
-                      jax.random.fold_in(k_prog, _stable_int(u.key)), fit_key)
+                      jax.random.fold_in(k_prog, _stable_int(u.key)), fit_key, lap)
         outcomes.append(out)
     return rec, outcomes
 
@@ -366,7 +391,7 @@ def _stable_int(x) -> int:
 
 
 def _prognose(system: PHMSystem, out: UnitOutcome, train, dets, chosen, directions, fits: dict, key,
-              fit_key) -> None:
+              fit_key, lap=lambda name: None) -> None:
     """Every prognoser of the diagnosed mode on one unit (module doc, item 5)."""
     mode = out.diagnosis.mode
     u = out.unit
@@ -391,8 +416,10 @@ def _prognose(system: PHMSystem, out: UnitOutcome, train, dets, chosen, directio
             fc = p.predict(jax.random.fold_in(key, j), fits[fk], stream)
         except ValueError as err:  # one unit's failure is reported, not fatal
             out.skipped[name] = f"{type(err).__name__}: {err}"
+            lap(f"prognosis_{name}_s")
             continue
         out.forecasts[name] = fc.rows(fc.times >= t_decided)
+        lap(f"prognosis_{name}_s")
 
 
 def evaluate(system: PHMSystem, units: Sequence[Unit], key, *, holdout: Sequence[int] = (),
@@ -415,4 +442,9 @@ def evaluate(system: PHMSystem, units: Sequence[Unit], key, *, holdout: Sequence
         outcomes.extend(outs)
         log(f"fold {name}: {sorted(rec.chosen.items())}, {len(outs)} units, "
             f"{sum(o.diagnosis is not None for o in outs)} diagnosed ({time.perf_counter() - t1:.0f} s)")
-    return StudyOutcome(system=system, units=outcomes, folds=folds, timings=dict(evaluate_s=time.perf_counter() - t0))
+    stages: dict = {}
+    for rec in folds:
+        for k, v in rec.timings.items():
+            stages[k] = stages.get(k, 0.0) + v
+    return StudyOutcome(system=system, units=outcomes, folds=folds,
+                        timings=dict(evaluate_s=time.perf_counter() - t0, stages=stages))

@@ -11,16 +11,20 @@ A particle is $(s, \log\theta)$. From the training lives (other aircraft, truth 
   $\sigma_{min}$ = ``theta_spread_floor`` (two lives estimate a spread poorly);
 - **the model error** σ_q: the scatter of the true growth between consecutive checked flights
   around $\hat\theta_j \sum r_f$ (the on-board usage is not the law's usage), per flight;
-- **the measurement model** $y = h(s) + e$: a least-squares polynomial of degree ``h_degree`` in s
-  through the origin over the training lives' faulty points (their indicator against their true
-  size), e of robust standard deviation σ_y from its residuals;
+- **the measurement model** $y = g\, h(s) + e$: h a least-squares polynomial of degree ``h_degree``
+  in s through the origin over the training lives' faulty points (their indicator against their
+  true size), e of robust standard deviation σ_y from its residuals; with ``measurement_gain``, g
+  the unit's own gain of its indicator on its fault (a unit's load, stiffness or magnet sets how far
+  its indicator moves per % of its critical size), each training life's least-squares gain giving
+  the spread of $\log g \sim \mathcal N(0, \max(s_g, \sigma_{g,min})^2)$ (``gain_spread_floor``
+  σ_{g,min}); without it g = 1;
 - **the size at detection**: $\log s_0 \sim \mathcal N$ of the training lives' sizes at their
   detections.
 
 For the unit it predicts, the filter starts at its detection with that prior, moves every particle
 through each of the unit's flights with that flight's rate, weighs it by each point (SIR,
-systematic resampling below an effective sample size of N/2, with Liu–West shrinkage of log θ, a =
-``shrinkage``), and at every point predicts: ``n_predict`` particles drawn by weight, each flown on
+systematic resampling below an effective sample size of N/2, with Liu–West shrinkage of log θ and
+log g, a = ``shrinkage``), and at every point predicts: ``n_predict`` particles drawn by weight, each flown on
 through future flights whose usage and air time are drawn from the unit's *own past flights*
 (uniformly, with replacement: the usage uncertainty), to the failure size $100\,\phi$ (φ the mode's
 failure fraction of its critical size); RUL = the air time to the end of the failing flight,
@@ -58,7 +62,9 @@ class PhysicsConfig(eqx.Module):
     """Settings of `PhysicsPrognoser` (static; defaults in brackets; module doc).
 
     ``n_particles`` [2000] (filter), ``n_predict`` [500] (particles flown to failure per point);
-    ``theta_spread_floor`` [0.3] (σ_min of log θ); ``q_floor`` [0.05], ``q_cap`` [2.0] (bounds of
+    ``theta_spread_floor`` [0.3] (σ_min of log θ); ``measurement_gain`` [False]: the unit's own
+    gain g of its indicator as a particle parameter (False: g = 1), ``gain_spread_floor`` [0.05]
+    (σ_{g,min} of its log); ``q_floor`` [0.05], ``q_cap`` [2.0] (bounds of
     σ_q per flight); ``h_degree`` [2]; ``shrinkage`` [0.98] (Liu–West a); ``horizon_factor`` [3.0];
     ``min_train`` [2].
     """
@@ -66,6 +72,8 @@ class PhysicsConfig(eqx.Module):
     n_particles: int = eqx.field(static=True, default=2000)
     n_predict: int = eqx.field(static=True, default=500)
     theta_spread_floor: float = eqx.field(static=True, default=0.3)
+    measurement_gain: bool = eqx.field(static=True, default=False)
+    gain_spread_floor: float = eqx.field(static=True, default=0.05)
     q_floor: float = eqx.field(static=True, default=0.05)
     q_cap: float = eqx.field(static=True, default=2.0)
     h_degree: int = eqx.field(static=True, default=2)
@@ -83,6 +91,7 @@ class PhysicsConfig(eqx.Module):
             need(name, isinstance(v, int) and not isinstance(v, bool) and v >= 1, "an integer >= 1")
         fin = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
         need("theta_spread_floor", fin(self.theta_spread_floor) and self.theta_spread_floor >= 0.0, "finite and >= 0")
+        need("gain_spread_floor", fin(self.gain_spread_floor) and self.gain_spread_floor >= 0.0, "finite and >= 0")
         need("q_floor", fin(self.q_floor) and self.q_floor >= 0.0, "finite and >= 0")
         need("q_cap", fin(self.q_cap) and self.q_cap >= self.q_floor, "finite and >= q_floor")
         need("shrinkage", fin(self.shrinkage) and 0.0 < self.shrinkage <= 1.0, "in (0, 1]")
@@ -91,13 +100,15 @@ class PhysicsConfig(eqx.Module):
 
 class PhysicsFit(NamedTuple):
     """What `PhysicsPrognoser.fit` learns (module doc): ``log_theta`` (mean, std), ``log_s0`` (mean,
-    std), ``sigma_q`` [-], ``h`` polynomial coefficients (highest power first, no constant) and
-    ``sigma_y`` [f], ``fail_pct`` [%], ``horizon_fh`` [FH], ``thetas`` the training lives' own."""
+    std), ``sigma_q`` [-], ``h`` polynomial coefficients (highest power first, no constant),
+    ``log_gain_sd`` [-] and ``sigma_y`` [f], ``fail_pct`` [%], ``horizon_fh`` [FH], ``thetas`` the
+    training lives' own."""
 
     log_theta: tuple
     log_s0: tuple
     sigma_q: float
     h: np.ndarray
+    log_gain_sd: float
     sigma_y: float
     fail_pct: float
     horizon_fh: float
@@ -206,14 +217,28 @@ class PhysicsPrognoser(AbstractPrognoser):
         else:
             sigma_q = c.q_floor
         x, y = np.concatenate(xs), np.concatenate(ys)
-        powers = np.stack([x ** p for p in range(c.h_degree, 0, -1)], axis=1)
-        h, *_ = np.linalg.lstsq(powers, y, rcond=None)
-        res = y - powers @ h
+
+        def design(v):
+            return np.stack([v ** p for p in range(c.h_degree, 0, -1)], axis=1)
+
+        h, *_ = np.linalg.lstsq(design(x), y, rcond=None)
+        gains = []
+        for xj, yj in zip(xs, ys):
+            hj = design(xj) @ h
+            g = float(np.sum(hj * yj) / np.sum(hj * hj)) if np.sum(hj * hj) > 0 else float("nan")
+            if np.isfinite(g) and g > 0:
+                gains.append(g)
+        lg = np.log(gains) if gains else np.zeros(1)
+        gain_sd = max(float(np.std(lg, ddof=1)) if lg.size > 1 else 0.0, c.gain_spread_floor) if c.measurement_gain else 0.0
+        if not c.measurement_gain:
+            lg = np.zeros_like(lg)
+        res = np.concatenate([yj - np.exp(lj) * (design(xj) @ h) for xj, yj, lj in zip(xs, ys, lg)]) if gains else \
+            y - design(x) @ h
         sigma_y = float(max(1.4826 * np.median(np.abs(res - np.median(res))), 1e-12))
         ls0 = np.log(s0) if s0 else np.log([1.0])
         return PhysicsFit(log_theta=(float(lt.mean()), max(spread, c.theta_spread_floor)),
                           log_s0=(float(ls0.mean()), max(float(np.std(ls0, ddof=1)) if ls0.size > 1 else 0.0, 0.3)),
-                          sigma_q=sigma_q, h=h, sigma_y=sigma_y, fail_pct=100.0 * k["fraction"],
+                          sigma_q=sigma_q, h=h, log_gain_sd=gain_sd, sigma_y=sigma_y, fail_pct=100.0 * k["fraction"],
                           horizon_fh=c.horizon_factor * max(lengths), thetas=np.asarray(thetas))
 
     def predict(self, key: PRNGKeyArray, fitted: PhysicsFit, stream: UnitStream) -> RULForecast:
@@ -256,7 +281,8 @@ class PhysicsPrognoser(AbstractPrognoser):
         row_pos = np.concatenate([pos, np.full(n_rows - rows.size, pos[-1])])
         horizon = int(math.ceil(f.horizon_fh / max(float(np.median(air)), 1e-9)))
         fa = {k: jnp.asarray(v, dtype) for k, v in dict(log_theta=f.log_theta, log_s0=f.log_s0, sigma_q=f.sigma_q,
-                                                          h=f.h, sigma_y=f.sigma_y, fail_pct=f.fail_pct).items()}
+                                                          h=f.h, log_gain_sd=f.log_gain_sd, sigma_y=f.sigma_y,
+                                                          fail_pct=f.fail_pct).items()}
         rtj = RateTable(jnp.asarray(rt.grid, dtype), jnp.asarray(table, dtype))
         k_f, k_p = jax.random.split(key)
         states = _filter(k_f, fa, self.config, rtj, jnp.asarray(flight_pos), jnp.asarray(is_point),
@@ -284,6 +310,7 @@ def _pow2(n: int, least: int) -> int:
 class _State(NamedTuple):
     s: jax.Array  # (N,) size [%]
     lt: jax.Array  # (N,) log θ
+    lg: jax.Array  # (N,) log measurement gain
     lw: jax.Array  # (N,) log weights
 
 
@@ -298,10 +325,11 @@ def _filter(key, f: dict, c: PhysicsConfig, rt: RateTable, flight_pos, is_point,
     (before that flight's growth), one row per flight of the scan ``(n_fl, N)``."""
     n = c.n_particles
     dtype = y_at.dtype
-    k0, k1, key = jax.random.split(key, 3)
+    k0, k1, k2, key = jax.random.split(key, 4)
     s = jnp.exp(f["log_s0"][0] + f["log_s0"][1] * jax.random.normal(k0, (n,), dtype))
     lt = f["log_theta"][0] + f["log_theta"][1] * jax.random.normal(k1, (n,), dtype)
-    st = _State(s, lt, jnp.full((n,), -math.log(n), dtype))
+    lg = f["log_gain_sd"] * jax.random.normal(k2, (n,), dtype)
+    st = _State(s, lt, lg, jnp.full((n,), -math.log(n), dtype))
     h = f["h"]
     a = c.shrinkage
     shrink_sd = math.sqrt(max(0.0, 1.0 - a * a))
@@ -310,23 +338,27 @@ def _filter(key, f: dict, c: PhysicsConfig, rt: RateTable, flight_pos, is_point,
         i, fp, pt, y = inp
         kk = jax.random.fold_in(key, i)
         k_res, k_jit, k_q = jax.random.split(kk, 3)
-        pred = jnp.polyval(jnp.concatenate([h, jnp.zeros((1,), dtype)]), st.s)
+        pred = jnp.exp(st.lg) * jnp.polyval(jnp.concatenate([h, jnp.zeros((1,), dtype)]), st.s)
         lw = jnp.where(pt, st.lw - 0.5 * ((y - pred) / f["sigma_y"]) ** 2, st.lw)
         lw = lw - jax.scipy.special.logsumexp(lw)
         ess = 1.0 / jnp.sum(jnp.exp(2.0 * lw))
 
-        def resample(_):
-            idx = systematic(k_res, jnp.exp(lw))
-            w = jnp.exp(lw)
-            m = jnp.sum(w * st.lt)
-            sd = jnp.sqrt(jnp.maximum(jnp.sum(w * (st.lt - m) ** 2), 0.0))
-            lt2 = a * st.lt[idx] + (1.0 - a) * m + shrink_sd * sd * jax.random.normal(k_jit, (n,), dtype)
-            return st.s[idx], lt2, jnp.full((n,), -math.log(n), dtype)
+        def shrink(v, idx, w, k):
+            # Liu-West: the resampled parameters pulled towards their mean, the lost spread put back as noise
+            m = jnp.sum(w * v)
+            sd = jnp.sqrt(jnp.maximum(jnp.sum(w * (v - m) ** 2), 0.0))
+            return a * v[idx] + (1.0 - a) * m + shrink_sd * sd * jax.random.normal(k, (n,), dtype)
 
-        s1, lt1, lw1 = jax.lax.cond(pt & (ess < 0.5 * n), resample, lambda _: (st.s, st.lt, lw), None)
-        updated = _State(s1, lt1, lw1)
+        def resample(_):
+            w = jnp.exp(lw)
+            idx = systematic(k_res, w)
+            k_t, k_g = jax.random.split(k_jit)
+            return st.s[idx], shrink(st.lt, idx, w, k_t), shrink(st.lg, idx, w, k_g), jnp.full((n,), -math.log(n), dtype)
+
+        s1, lt1, lg1, lw1 = jax.lax.cond(pt & (ess < 0.5 * n), resample, lambda _: (st.s, st.lt, st.lg, lw), None)
+        updated = _State(s1, lt1, lg1, lw1)
         grown = _grow(rt, s1, lt1, jnp.full((n,), fp), jax.random.normal(k_q, (n,), dtype), f["sigma_q"])
-        return _State(grown, lt1, lw1), updated
+        return _State(grown, lt1, lg1, lw1), updated
 
     _, states = jax.lax.scan(body, st, (jnp.arange(n_fl), flight_pos, is_point, y_at))
     return states

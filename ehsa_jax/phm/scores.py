@@ -8,7 +8,11 @@ r"""Scoring a PHM system's outcome against the truth, unit by unit, with interva
   detected and, in ``detection_size_pct_all``, with its size at its end of life; an alarm before
   the onset is a false alarm (group ``before_onset``).
 - **False alarms**: alarm events (rising edges of the alarm) on healthy points, per group
-  (`FA_GROUPS`), per technique, with their exposure: the monitored flights' air time summed per
+  (`FA_GROUPS`), per technique, each event of the first technique attributed to the monitored
+  indicator farthest from its baseline at its start (and, on a sibling, its partner's mode), and
+  **false diagnoses**, the healthy units the system diagnosed
+  with a fault (an alarm the classifier did not clear: what a maintainer would act on), with their
+  exposure: the monitored flights' air time summed per
   aircraft (aircraft-FH) and per actuator (actuator-FH), and the air time of every flight in the
   monitored span (operating FH: a unit checked every 5th flight is in service on the others), and
   the one-sided 95 % Poisson upper bound on the rate (`poisson_upper`). The ``before_onset`` points
@@ -22,7 +26,8 @@ r"""Scoring a PHM system's outcome against the truth, unit by unit, with interva
   was called healthy), and the healthy units the system diagnosed with a fault (false removals).
 - **Prognosis** per prognoser and case: each carrier's forecast scored against its true end of
   life (`ehsa_jax.phm.forecast.score_forecast`), the mean over the scored units of each metric;
-  carriers undetected or diagnosed with another mode are counted and listed, not scored.
+  carriers undetected or diagnosed with another mode are counted and listed, not scored. Each
+  scored unit keeps its prediction series (times, median, 5 % and 95 % RUL) for the figures.
 
 Every mean comes with a 95 % interval, the percentile interval of `bootstrap_interval` (resampling
 the units, within each seed when several seeds are pooled by `pool`), and the number of units
@@ -159,9 +164,27 @@ def _fa_rows(study, technique_names) -> list[dict]:
             operating = float(np.sum(u.log.air_h[span]))
         else:
             operating = hours
+        diagnosed = o.diagnosis is not None and bool(mask[o.diagnosis.decided])
+        f = o.flags[technique_names[0]] & o.valid[technique_names[0]]
+        starts = np.flatnonzero(f & ~np.concatenate([[False], f[:-1]]) & mask)
+        causes: dict = {}
+        for k in starts:
+            name = o.monitored[int(o.culprit[k])] if o.culprit is not None and o.monitored else "?"
+            causes[name] = causes.get(name, 0) + 1
         rows.append(dict(group=group, campaign=u.campaign, aircraft=u.aircraft, actuator=u.actuator, events=ev,
-                         flights=[int(k) for k in flights], air=air, actuator_fh=hours, operating_fh=operating))
+                         false_diagnoses=int(diagnosed), causes=causes, partner_mode=_partner_mode(study, u),
+                         flights=[int(k) for k in flights], air=air, actuator_fh=hours,
+                         operating_fh=operating))
     return rows
+
+
+def _partner_mode(study, u) -> Optional[str]:
+    """The mode the other actuator of a sibling's aircraft carries (None for any other unit)."""
+    if u.role != "sibling":
+        return None
+    m = next((o.unit.mode for o in study.units if o.unit.role == "carrier" and o.unit.campaign == u.campaign
+              and o.unit.aircraft == u.aircraft), -1)
+    return _MODES[m] if m >= 0 else None
 
 
 def _class_rows(study) -> tuple[np.ndarray, np.ndarray, list[dict]]:
@@ -219,8 +242,11 @@ def _forecast_rows(study, metrics: MetricConfig) -> list[dict]:
             else:
                 up = score_forecast(o.forecasts[p], float(u.series.truth.t_eol_fh), metrics)
                 r["status"] = "scored" if up.metrics else "no prediction before the end of life"
-                r.update(up.metrics, t_decided_fh=float(o.forecasts[p].times[0]) if o.forecasts[p].times.size else None,
-                         description=o.forecasts[p].description, n_predictions=int(up.forecast.times.size))
+                fc = up.forecast
+                r.update(up.metrics, t_decided_fh=float(fc.times[0]) if fc.times.size else None,
+                         description=fc.description, n_predictions=int(fc.times.size), t_eol_fh=up.t_eol,
+                         series=dict(t_fh=fc.times.tolist(), median=fc.median.tolist(), lower=fc.lower.tolist(),
+                                     upper=fc.upper.tolist()))
             rows.append(r)
     return rows
 
@@ -270,7 +296,15 @@ def _pool_fa(rows: list[dict], techniques: Sequence[str], seeds: list) -> dict:
         actuator_fh = float(sum(r["actuator_fh"] for r, _ in sel))
         operating = float(sum(r["operating_fh"] for r, _ in sel))
         total = sum(ev.values())
-        return dict(events=ev, aircraft_fh=aircraft_fh, actuator_fh=actuator_fh, operating_fh=operating,
+        fd = int(sum(r.get("false_diagnoses", 0) for r, _ in sel))
+        causes: dict = {}
+        for r, _ in sel:
+            for k, v in r.get("causes", {}).items():
+                key = f"{k} (partner {r['partner_mode']})" if r.get("partner_mode") else k
+                causes[key] = causes.get(key, 0) + v
+        return dict(events=ev, causes=causes, false_diagnoses=fd, false_diagnoses_per_1000_aircraft_fh=1000.0 * fd / aircraft_fh
+                    if aircraft_fh > 0 else None, false_diagnoses_upper95_per_1000_aircraft_fh=1000.0 * poisson_upper(fd, aircraft_fh),
+                    aircraft_fh=aircraft_fh, actuator_fh=actuator_fh, operating_fh=operating,
                     per_1000_aircraft_fh={t: 1000.0 * e / aircraft_fh if aircraft_fh > 0 else None for t, e in ev.items()},
                     per_1000_actuator_fh={t: 1000.0 * e / actuator_fh if actuator_fh > 0 else None for t, e in ev.items()},
                     upper95_per_1000_aircraft_fh={t: 1000.0 * poisson_upper(e, aircraft_fh) for t, e in ev.items()},
