@@ -53,7 +53,7 @@ MEASURED_FEATURES: tuple[str, ...] = (
 CHECK_FEATURES: tuple[str, ...] = ("nb_i_a", "sine_gain_m_a", "yd_step_abs_m", "yd_ramp_abs_m")
 """Indicators of one segment of a pre-flight check (over the whole record for a window): null bias
 (mean current of the two settle segments), mechanical gain over the 2 Hz sine, mean LVDT difference
-|yd| over the steps and over the ramp (`ehsa_jax.fleet.campaign.check_segments`)."""
+|yd| over the steps and over the ramp (`ehsa_jax.fleet.records.check_segments`)."""
 VIRTUAL_FEATURES: tuple[str, ...] = (
     "xjet_mean_m", "ffr_rms_n", "fhyd_mean_n", "fhyd_std_n", "p1_mean_pa", "p2_mean_pa", "vrel_rms_m_s", "xvt_mean_m",
 )

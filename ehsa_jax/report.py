@@ -131,7 +131,7 @@ def _campaigns_line(r: dict) -> str:
 
 
 def record_schedules(cfg) -> dict:
-    """Which flights of each fault campaign fly their records (`ehsa_jax.fleet.campaign`, "Reduced
+    """Which flights of each fault campaign fly their records (`ehsa_jax.fleet.schedule`, "Reduced
     schedule"): ``{name: {modes, check_every, window_every, dense_above_pct, dense_from_onset,
     usage_every}}``. A check every M-th flight spaces the detector's points M flights apart, so a
     detection waits for up to M flights per point of persistence."""

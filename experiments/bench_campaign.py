@@ -17,7 +17,7 @@ to 100 flights (records carry ``"extrapolated": true``), and 3 full-fidelity chu
 ``--faults`` (`fault_campaigns`): the four run-to-failure campaigns of configs/paper.toml, each
 projected from a few measured chunks: the usage/fault phase alone (no record simulated, cheap)
 gives each faulty aircraft's failure flight and the fault sizes at every chunk start, hence the
-flights the campaign flies and which of its chunks are dense or sparse (`ehsa_jax.fleet.campaign`
+flights the campaign flies and which of its chunks are dense or sparse (`ehsa_jax.fleet.schedule`
 "Reduced schedule"); one dense and one sparse chunk are timed; the campaign's wall time is
 compile + dense chunks × dense chunk time + sparse chunks × sparse chunk time. Records
 ``fault_<name>_wall_s`` (``flights``, ``aircraft`` flown, chunk counts beside it) and
@@ -127,37 +127,19 @@ def failure_schedule(cfg, nominal, fc, laws=None, block: int = 40, max_scan: int
     extrapolation of its fault size (% of critical) over the second half of the scan (``extrapolated``;
     the rod-end wear grows about linearly with the flights), and its later chunks are counted with
     the schedule of the last chunk scanned."""
-    import jax.numpy as jnp
-
-    from ehsa_jax.fleet import campaign as CMP
-
-    laws = CMP.fault_laws() if laws is None else laws
-    models = CMP.fault_models(cfg, fc, laws)
+    laws = fleet.fault_laws() if laws is None else laws
+    models = fleet.fault_models(cfg, fc, laws)
     faulty = np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
-    members = np.flatnonzero(faulty) if not fc.controls else np.arange(cfg.aircraft)
-    fl, st = CMP.initial(cfg, nominal)
-    _, models, st = CMP.subset_aircraft((fl, models, st), members, cfg.aircraft)
-
-    @jax.jit
-    def fly(models, st):
-        def step(st, _):
-            keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)
-            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None, None, None))(
-                keys[:, 1], st.flight, cfg, False, False)
-            faults, usage = jax.vmap(CMP.advance, in_axes=(0, 0, 0, 0, None, None))(
-                models, st.faults, st.usage, out["inc"], st.flight, laws)
-            now, after = jax.vmap(laws.status)(models, st.faults), jax.vmap(laws.status)(models, faults)
-            return (dataclasses.replace(st, key=keys[:, 0], flight=st.flight + 1, faults=faults, usage=usage),
-                    (jnp.max(now["size_pct"], axis=(1, 2)), jnp.any(after["failed"], axis=(1, 2))))
-
-        return jax.lax.scan(step, st, None, length=block)
+    members = fleet.flown_aircraft(fc, models, cfg.aircraft)
+    _, models, st = fleet.campaign_init(cfg, nominal, fc, laws=laws, models=models)
+    fly = fleet.usage_function(cfg, laws, block)  # the usage/fault phase alone, no record simulated
 
     t0 = time.perf_counter()
     pct, failed = [], []
     while len(pct) * block < min(fc.max_flights, max_scan):
-        st, (p, f) = fly(models, st)
-        pct.append(np.asarray(p))
-        failed.append(np.asarray(f))
+        st, out = fly(models, st)
+        pct.append(np.max(np.asarray(out["size_pct"]), axis=(2, 3)).T)  # (flights, A), at each flight's start
+        failed.append(np.asarray(out["fails"]).any(axis=2).T)  # the aircraft failed at the end of the flight
         if np.all(np.concatenate(failed)[:, faulty[members]].any(axis=0)):
             break
     wall = time.perf_counter() - t0

@@ -93,7 +93,7 @@ from ehsa_jax.faults import crack as CR  # noqa: E402
 from ehsa_jax.faults import demagnetization as DM  # noqa: E402
 from ehsa_jax.faults import jet_pipe as JP  # noqa: E402
 from ehsa_jax.faults import models as FM  # noqa: E402
-from ehsa_jax.fleet.campaign import with_warmup  # noqa: E402
+from ehsa_jax.fleet.records import with_warmup  # noqa: E402
 from ehsa_jax.fleet.sampling import sample_fleet  # noqa: E402
 from ehsa_jax.scenario.preflight import preflight_segments  # noqa: E402
 from ehsa_jax.simulate import simulate_batch  # noqa: E402

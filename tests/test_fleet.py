@@ -891,26 +891,13 @@ def test_fault_campaigns_give_carriers_their_own_critical_size_and_record_it(qui
 
 def _usage_phase_failures(cfg, nominal, fc, n_flights):
     """The flight after which each aircraft of fault campaign ``fc`` fails (-1: not within
-    ``n_flights``), from the usage/fault phase alone (`CMP.flight_scenario` and `CMP.advance`, as in
-    `CMP.run_chunk`; no record is simulated), and the aircraft that carry a fault."""
+    ``n_flights``), from the usage/fault phase alone (`fleet.usage_function`, that of
+    `fleet.run_chunk`; no record is simulated), and the aircraft that carry a fault."""
     laws = fleet.fault_laws()
     models = CMP.fault_models(cfg, fc, laws, nominal)
     _, st0 = CMP.initial(cfg, nominal)
-
-    @jax.jit
-    def fly(models, st0):
-        def step(st, _):
-            keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)
-            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None, None, None))(
-                keys[:, 1], st.flight, cfg, False, False)
-            faults, usage = jax.vmap(CMP.advance, in_axes=(0, 0, 0, 0, None, None))(
-                models, st.faults, st.usage, out["inc"], st.flight, laws)
-            failed = jnp.any(jax.vmap(laws.status)(models, faults)["failed"], axis=(1, 2))
-            return dataclasses.replace(st, key=keys[:, 0], flight=st.flight + 1, faults=faults, usage=usage), failed
-
-        return jax.lax.scan(step, st0, None, length=n_flights)[1]
-
-    failed = np.asarray(fly(models, st0))  # (flights, A)
+    _, out = fleet.usage_function(cfg, laws, n_flights)(models, st0)
+    failed = np.asarray(out["fails"]).any(axis=2).T  # (flights, A): the aircraft failed at the end of it
     first = np.where(failed.any(axis=0), np.argmax(failed, axis=0), -1)
     return first, np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
 

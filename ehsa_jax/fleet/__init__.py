@@ -11,8 +11,10 @@
 - `FleetState`, `FaultState`, `UsageState`: what is carried from flight to flight (with the
   per-aircraft ``active`` mask of the run-to-failure campaigns); `FaultLaws` / `fault_laws`: the
   fault models the campaign calls (`ehsa_jax.faults`, or `HEALTHY_LAWS` without them).
-- `run_chunk` / `run_campaign`: the two-phase chunked schedule, the run-to-failure campaigns and the
-  reduced schedule (``campaign`` module doc).
+- `run_campaign`: the healthy and the run-to-failure campaigns, checkpoints, resume (``campaign``
+  module doc); `campaign_init` / `campaign_step`: the same loop, chunk by chunk, for a caller's own
+  driver; `chunk_function` / `run_chunk`: the two-phase chunk step (``chunk``), `fly_usage` /
+  `usage_function` its usage/fault phase alone; the reduced schedule (``schedule``).
 - `build_dataset`: the N-CMAPSS dataset, one row per record × actuator (``dataset`` module doc).
 - `full_flight_moments`: a whole flight at full fidelity in chunks, features streamed.
 
@@ -26,15 +28,21 @@ moments of current, spool and pressure. ``experiments/windowed_vs_full.py`` meas
 window features are from those of the whole flight simulated at full fidelity.
 """
 
-from .campaign import HEALTHY_LAWS as HEALTHY_LAWS
 from .campaign import CampaignResult as CampaignResult
-from .campaign import FaultLaws as FaultLaws
-from .campaign import fault_laws as fault_laws
-from .campaign import chunk_function as chunk_function
-from .campaign import initial as initial
-from .campaign import plan_flight as plan_flight
+from .campaign import campaign_init as campaign_init
+from .campaign import campaign_step as campaign_step
+from .campaign import flown_aircraft as flown_aircraft
 from .campaign import run_campaign as run_campaign
-from .campaign import run_chunk as run_chunk
+from .chunk import chunk_function as chunk_function
+from .chunk import fly_usage as fly_usage
+from .chunk import run_chunk as run_chunk
+from .chunk import usage_function as usage_function
+from .flight import flight_scenario as flight_scenario
+from .flight import plan_flight as plan_flight
+from .laws import HEALTHY_LAWS as HEALTHY_LAWS
+from .laws import FaultLaws as FaultLaws
+from .laws import fault_laws as fault_laws
+from .laws import fault_models as fault_models
 from .config import CampaignConfig as CampaignConfig
 from .config import FaultCampaign as FaultCampaign
 from .config import load_campaign as load_campaign
@@ -52,5 +60,6 @@ from .state import apply_faults as apply_faults
 from .state import crack_stiffness_loss as crack_stiffness_loss
 from .state import grow_faults as grow_faults
 from .state import init_state as init_state
+from .state import initial as initial
 from .full_flight import full_flight_moments as full_flight_moments
 from .full_flight import pool_phases as pool_phases

@@ -34,7 +34,7 @@ Layout (``configs/paper.toml``, ``configs/quick.toml``)::
     modes = ["backlash"]         # the modes flown in it (one by default; several at once allowed):
                                  # the [faults] table restricted to them gives its fault models
     max_flights = 4000           # cap: the campaign stops when every faulty aircraft has failed or here
-    window_every = 20            # reduced schedule (ehsa_jax.fleet.campaign): windows every N-th flight
+    window_every = 20            # reduced schedule (ehsa_jax.fleet.schedule): windows every N-th flight
     check_every = 1              # and checks every M-th (N, M divide chunk) while every fault is
     dense_above_pct = 10.0       # below this % of critical; every flight after
     dense_from_onset = true      # and from the chunk that holds the earliest drawn onset on (default false)
@@ -77,7 +77,7 @@ class FaultCampaign:
     ``spec``: the `ehsa_jax.faults.FaultSpec` of the ``[faults]`` table restricted to ``modes``
     (which aircraft carry which mode, onsets, constants). The reduction (``window_every`` N,
     ``check_every`` M, ``dense_above_pct``, ``usage_every``) is documented in
-    `ehsa_jax.fleet.campaign` ("Reduced schedule").
+    `ehsa_jax.fleet.schedule` ("Reduced schedule").
     """
 
     name: str

@@ -36,13 +36,13 @@ Blocks (column names in the ``*_var`` arrays):
   start from pump start [s]; ``hs`` 1 when every fault state of the actuator is zero; ``flight``
   0-based.
 Only flown records are rows: the records of an aircraft after its failure, and the windows or
-checks a reduced schedule skipped (`ehsa_jax.fleet.campaign`, "Reduced schedule"), are absent.
+checks a reduced schedule skipped (`ehsa_jax.fleet.schedule`, "Reduced schedule"), are absent.
 Row order: aircraft, flight, the 4 checks then the K windows, actuator 1 then 2. Split: the rows of
 ``test_aircraft`` form the test split. Group ``flights/``: one row per flown (aircraft, flight): the
 usage summary, the gust exceedances, the accumulated usage after the flight, the fault state during
 the flight, the active actuator and lane, ``cycle``, ``Fc``, ``has_windows`` / ``has_checks``
 (which records the flight has), ``usage_flight`` (the 0-based flight whose usage track gave the
-flight's usage: the flight itself except under ``usage_every``, `ehsa_jax.fleet.campaign`),
+flight's usage: the flight itself except under ``usage_every``, `ehsa_jax.fleet.schedule`),
 ``health_<k>`` during and ``failed_<k>`` at the end of the flight per actuator, ``rul_fh`` and
 ``censored`` at the flight's start, and failure flags of the simulation. Every block and
 flight-table column carries its units (`ehsa_jax.io.unit_of`).
@@ -137,7 +137,7 @@ def build_dataset(cfg: CampaignConfig, results: dict, fleet=None, *, campaign=No
     k = r["t_w"].shape[2]
     dtype = np.float64
     # features: (A, F, R, 2, n)
-    def check_extras(me, m):  # segments of `ehsa_jax.fleet.campaign.check_segments`
+    def check_extras(me, m):  # segments of `ehsa_jax.fleet.records.check_segments`
         return (_null_bias_checks(me, m), me["gain_m_a"][..., 3, :], me["yd_abs_m"][..., 4, :], me["yd_abs_m"][..., 5, :])
 
     def window_extras(me, m):

@@ -3,6 +3,7 @@
 `FleetState` is what `lax.scan` over flights carries (and what a checkpoint stores): the PRNG key
 of every aircraft, the index of the next flight, each actuator's fault state (`FaultState`) and the
 usage accumulated since the aircraft entered service (`UsageState`). Leading axis: aircraft.
+`initial` gives a campaign's fleet and its state before flight 0 from the seed.
 
 The fault models live in `ehsa_jax.faults`; what is here is the wiring they plug into:
 - `flight_usage(summary, gust_exceedances, active, flight, settings)`: one flight's usage, the
@@ -32,6 +33,8 @@ from ..faults import usage as _usage
 from ..faults.base import FaultState as FaultState
 from ..scenario.flight import Flight
 from ..scenario.settings import ScenarioSettings
+from .config import CampaignConfig
+from .sampling import sample_fleet
 
 
 class UsageState(eqx.Module):
@@ -107,6 +110,17 @@ def init_state(key, n_aircraft: int, dtype, faults: FaultState | None = None) ->
         usage=zero_usage(n_aircraft, dtype),
         active=jnp.ones((n_aircraft,), bool),
     )
+
+
+def initial(cfg: CampaignConfig, nominal: P.PairParams, faults: FaultState | None = None
+            ) -> tuple[P.PairParams, FleetState]:
+    """The fleet parameters and the state before flight 0, both from ``cfg.seed``: the fleet drawn
+    in its tolerance bands (`ehsa_jax.fleet.sampling.sample_fleet`) and the per-aircraft keys
+    (`init_state`) from the two halves of ``key(seed)``; ``faults``: seeded faults ``(A, 2)``
+    (default healthy)."""
+    k_fleet, k_flights = jax.random.split(jax.random.key(cfg.seed))
+    fleet = sample_fleet(k_fleet, nominal, cfg.spreads, cfg.aircraft)
+    return fleet, init_state(k_flights, cfg.aircraft, cfg.jnp_dtype, faults)
 
 
 def flight_usage(summary: dict, gust_exceedances, active, flight: Flight, settings: ScenarioSettings,
