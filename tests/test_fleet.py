@@ -13,6 +13,7 @@ compilation overlaps this process's, and collected by the last test.
 from __future__ import annotations
 
 import copy
+import json
 import os
 import subprocess
 import sys
@@ -756,6 +757,85 @@ def test_fault_campaign_resume_is_bit_identical(wear):
                 u, v = jax.random.key_data(u), jax.random.key_data(v)
             np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
     assert io.datasets_equal(io.read_dataset(wear["base"] / "resumed" / "faults" / "wear" / "dataset.h5"), full.dataset)
+
+
+# ----------------------------------------------------------------------------------------------
+# The chunk is an execution setting (ehsa_jax.fleet.chunk, ehsa_jax.fleet.schedule)
+
+
+def _small_in_chunks(chunk: int):
+    """tests/data/small_campaign.toml with ``campaign.chunk = chunk`` (checkpoints every chunk), as a
+    user would edit the file to run longer chunks (a GPU's)."""
+    doc = _doc()
+    doc["campaign"].update(chunk=chunk, checkpoint_every=chunk)
+    return fleet.parse_campaign(doc, SMALL.parent)
+
+
+def _same_but_config_text(a, b) -> bool:
+    """``io.datasets_equal`` of two datasets but for their ``config`` attribute (the configuration's
+    text, which records the chunk), which must differ in the chunk and checkpoint interval alone."""
+    ca, cb = (json.loads(d.attrs["config"]) for d in (a, b))
+    for c in (ca, cb):
+        for k in ("chunk", "checkpoint_every"):
+            c["campaign"].pop(k)
+    assert ca == cb
+    return io.datasets_equal(a, dataclasses.replace(b, attrs=dict(b.attrs, config=a.attrs["config"])))
+
+
+@pytest.mark.slow
+def test_chunks_of_4_give_the_datasets_of_chunks_of_2(runs, quick, tmp_path):
+    """The whole small campaign (healthy and demagnetization) in chunks of 4 flights, one device:
+    the GPU configuration's code path (docs/design.md, "On a GPU": each campaign in fewer, larger
+    chunks). Bit-identical datasets (`io.datasets_equal`, the configuration text aside): a flight's
+    numbers do not depend on where the chunk boundaries fall, and on this CPU the record batches of
+    8 and 16 windows round alike. The fault campaign ends at flight 4 in either chunk (its faulty
+    aircraft fails after flight 3). The folder of chunks of 4 then resumes in chunks of 2."""
+    cfg, nominal = quick
+    cfg4, _ = _small_in_chunks(4)
+    demag2 = fleet.run_campaign(cfg, nominal, None, progress=False, campaign="demag")
+    four = fleet.run_campaign(cfg4, nominal, tmp_path / "four", progress=False)
+    assert four.timings["chunk"] == 4 and len(four.timings["chunk_wall_s"]) == 1  # the healthy campaign: one chunk
+    assert _same_but_config_text(runs["a"].dataset, four.dataset)
+    assert _same_but_config_text(demag2.dataset, four.faults["demag"].dataset)
+    assert four.faults["demag"].timings["flights_flown"] == demag2.timings["flights_flown"] == 4
+    again = fleet.run_campaign(cfg, nominal, tmp_path / "four", progress=False, resume=True)  # complete: read back
+    assert again.timings["resumed_from"] == 4 and again.timings["chunk_wall_s"] == []
+    assert io.datasets_equal(again.dataset, runs["a"].dataset)
+
+
+WEAR_DENSE = dataclasses.replace(WEAR, name="wear_dense", window_every=1, dense_above_pct=0.0)  # no reduced schedule
+
+
+@pytest.mark.slow
+def test_a_fault_campaign_resumed_in_longer_chunks_ends_at_their_boundary(quick, wear, tmp_path):
+    """The wear law without a reduced schedule (failures after flights 3 and 5): flown in chunks of 2
+    to flight 4, then resumed in chunks of 4, it is the campaign flown in chunks of 4 bit for bit;
+    in chunks of 2 the campaign ends at flight 6 instead of 8, and since both aircraft have failed
+    by then its rows are the same, only its flight count differs. A reduced schedule keeps its chunk:
+    the wear campaign (windows every 2nd flight until 50 %) refuses chunks of 4 from flight 4, and
+    reads back its complete folder in any chunk."""
+    cfg, nominal = quick
+    kw = dict(progress=False, laws=WEAR_LAWS, models=wear_models(cfg.jnp_dtype))
+    c2 = dataclasses.replace(cfg, faults=(WEAR_DENSE,))
+    c4 = dataclasses.replace(c2, chunk=4, checkpoint_every=4)
+    two = fleet.run_campaign(c2, nominal, None, campaign="wear_dense", **kw)
+    fleet.run_campaign(c2, nominal, tmp_path / "mixed", campaign="wear_dense", stop_after=4, **kw)
+    mixed = fleet.run_campaign(c4, nominal, tmp_path / "mixed", campaign="wear_dense", resume=True, **kw)
+    four = fleet.run_campaign(c4, nominal, None, campaign="wear_dense", **kw)
+    assert mixed.timings["resumed_from"] == 4 and mixed.timings["chunk_wall_s"] and mixed.timings["chunk"] == 4
+    assert io.datasets_equal(mixed.dataset, four.dataset)
+    assert (two.timings["flights_flown"], four.timings["flights_flown"]) == (6, 8)
+    assert two.dataset.attrs["flights"] == 6 and four.dataset.attrs["flights"] == 8
+    assert io.datasets_equal(two.dataset, dataclasses.replace(four.dataset, attrs=dict(four.dataset.attrs, flights=6)))
+    # the reduced schedule: dense and sparse chunks fall on the boundaries of chunks of 2
+    w2, w4 = wear["cfg"], dataclasses.replace(wear["cfg"], chunk=4, checkpoint_every=4)
+    fleet.run_campaign(w2, nominal, tmp_path / "reduced", campaign="wear", stop_after=4, **kw)
+    with pytest.raises(ConfigError, match=r"campaign.chunk = 4: this campaign was flown in chunks of 2 under a reduced "
+                                          r"schedule"):
+        fleet.run_campaign(w4, nominal, tmp_path / "reduced", campaign="wear", resume=True, **kw)
+    done = fleet.run_campaign(w4, nominal, wear["base"] / "resumed", campaign="wear", resume=True, **kw)
+    assert done.timings["resumed_from"] == 6 and done.timings["chunk_wall_s"] == []
+    assert io.datasets_equal(done.dataset, wear["full"].dataset)
 
 
 @pytest.mark.slow

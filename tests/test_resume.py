@@ -298,3 +298,110 @@ def test_units_follow_the_naming_rule():
                                     "crack_pct", "acc_active_hours_1", "k_load_mean_n_per_m", "mach", "cycle",
                                     "time_s", "i_mean_a", "f_dist_n")] == [
         "m", "m/s", "N/m", "m/A", "Pa", "h", "K", "%", "h", "N/m", "-", "-", "s", "A", "N"]
+
+
+# ----------------------------------------------------------------------------------------------
+# The chunk: an execution setting, not part of a campaign's identity
+
+
+def _identity_with_chunk(cfg, fc=None, nominal=None, models=None) -> str:
+    """``campaign.json``'s identity as the version before this one wrote it (the chunk inside it),
+    kept here verbatim as the format such folders hold."""
+    from ehsa_jax.fleet.identity import _pair_digest, unit_critical_identity
+
+    src = json.loads(cfg.source) if cfg.source else {}
+    camp = src.get("campaign", {})
+    for k in ("checkpoint_every", "checkpoint_keep", "pair", "tolerances"):
+        camp.pop(k, None)
+    faults = src.pop("faults", {})
+    index = None
+    if fc is not None:
+        src["faults"] = {k: v for k, v in faults.items() if k != "campaign"}
+        index = cfg.faults.index(fc)
+    d = dict(source=src, aircraft=cfg.aircraft, flights=cfg.flights, seed=cfg.seed, chunk=cfg.chunk,
+             dtype=cfg.dtype, warmup_s=cfg.warmup_s, spreads=[dataclasses.astuple(b) for b in cfg.spreads],
+             pair=None if nominal is None else _pair_digest(nominal),
+             campaign=None if fc is None else dict(fc.identity(), index=index))
+    crit = unit_critical_identity(fc, models)
+    if crit:
+        d["campaign"]["unit_critical"] = crit
+    return json.dumps(d, sort_keys=True, default=str)
+
+
+def _in_chunks(chunk: int, **campaign):
+    """tests/data/small_campaign.toml parsed with ``campaign.chunk = chunk`` (and checkpoints every
+    chunk) and the other ``[campaign]`` keys given, as a user would edit the file."""
+    from ehsa_jax.config import load_toml
+
+    doc = load_toml(QUICK)
+    doc["campaign"].update(chunk=chunk, checkpoint_every=chunk, **campaign)
+    return fleet.parse_campaign(doc, QUICK.parent)
+
+
+def test_the_identity_leaves_the_chunk_out_and_reads_every_format(quick, tmp_path):
+    from ehsa_jax.fleet.identity import same_campaign, saved_chunk
+
+    cfg2, nominal = _in_chunks(2)
+    cfg4, _ = _in_chunks(4)
+    fc2, fc4 = cfg2.faults[0], cfg4.faults[0]
+    for fc_of in (lambda c: None, lambda c: c.faults[0]):
+        two, four = CMP._identity(cfg2, fc_of(cfg2), nominal), CMP._identity(cfg4, fc_of(cfg4), nominal)
+        assert two == four and '"chunk"' not in two  # the same campaign in either chunk
+        for saved in (two, _identity_with_chunk(cfg2, fc_of(cfg2), nominal), CMP._legacy_identity(cfg2, fc_of(cfg2))):
+            assert same_campaign(saved, four, CMP._legacy_identity(cfg4, fc_of(cfg4)))
+        # ... and only that campaign: another seed in any format is another campaign
+        cfg5, _ = _in_chunks(4, seed=cfg2.seed + 1)
+        for saved in (_identity_with_chunk(cfg5, fc_of(cfg5), nominal), CMP._legacy_identity(cfg5, fc_of(cfg5))):
+            assert not same_campaign(saved, four, CMP._legacy_identity(cfg4, fc_of(cfg4)))
+        assert not same_campaign("[1, 2]", four)
+    # the chunk the checkpoints were flown in: recorded beside the identity, or read from an older one
+    assert saved_chunk(dict(config=CMP._identity(cfg4, fc4, nominal), chunk=4), fc4) == 4
+    assert saved_chunk(dict(config=CMP._identity(cfg4, fc4, nominal)), fc4) is None
+    assert saved_chunk(dict(config=_identity_with_chunk(cfg2, None, nominal)), None) == 2
+    assert saved_chunk(dict(config=CMP._legacy_identity(cfg4, fc4)), fc4) == 4
+    own = dataclasses.replace(fc2, chunk=4)  # a fault campaign's own chunk wins over the campaign's
+    cfg_own = dataclasses.replace(cfg2, faults=(own,))
+    assert saved_chunk(dict(config=_identity_with_chunk(cfg_own, own, nominal)), own) == 4
+    assert saved_chunk(dict(config=_identity_with_chunk(cfg_own, own, nominal)), None) == 2
+
+
+@pytest.mark.parametrize("reduced, step, chunk_then, chunk, error", [
+    (False, 4, 2, 4, None),  # restarts at a multiple of the new chunk
+    (False, 4, 4, 2, None),
+    (False, 6, 2, 3, None),
+    (False, 2, 2, 4, r"campaign.chunk = 4: the checkpoint to resume from holds 2 flights flown in chunks of 2"),
+    (False, 2, None, 4, r"holds 2 flights flown in chunks of an unrecorded size"),
+    (True, 4, 4, 4, None),  # a reduced schedule keeps its chunk
+    (True, 4, None, 2, None),
+    (True, 4, 2, 4, r"campaign.chunk = 4: this campaign was flown in chunks of 2 under a reduced schedule"),
+    (True, 6, 2, 4, r"holds 6 flights flown in chunks of 2"),
+])
+def test_which_chunk_a_checkpoint_goes_on_in(reduced, step, chunk_then, chunk, error):
+    from ehsa_jax.fleet.schedule import Schedule, check_resume_chunk
+
+    schedule = Schedule(chunk, window_slots=(0,), check_slots=(0,)) if reduced else Schedule(chunk)
+    if error is None:
+        check_resume_chunk("campaign.chunk", schedule, step, chunk_then)
+    else:
+        with pytest.raises(ConfigError, match=error):
+            check_resume_chunk("campaign.chunk", schedule, step, chunk_then)
+
+
+def test_a_folder_of_the_identity_with_the_chunk_resumes_and_its_chunk_is_checked(quick, template, tmp_path,
+                                                                                   monkeypatch):
+    cfg, nominal = quick  # the template's checkpoints: flights 2 and 4 in chunks of 2
+    root = tmp_path / "out"
+    shutil.copytree(template, root)
+    (root / "campaign.json").write_text(json.dumps(dict(config=_identity_with_chunk(cfg, None, nominal),
+                                                        campaign="healthy")))
+    _garble_step(root, 4)  # the newest intact step is flight 2
+    before = _snapshot(root)
+    compiled = []
+    monkeypatch.setattr(CMP, "_compiled", lambda *a: compiled.append(a))
+    res = fleet.run_campaign(cfg, nominal, root, resume=True, progress=False, campaign="healthy", stop_after=2)
+    assert res.timings["resumed_from"] == 2 and int(res.state.flight) == 2
+    # in chunks of 4, flight 2 is no chunk boundary: refused before compiling, naming both chunk sizes
+    cfg4 = dataclasses.replace(_in_chunks(4)[0], faults=())
+    with pytest.raises(ConfigError, match=r"campaign.chunk = 4: .*holds 2 flights flown in chunks of 2"):
+        fleet.run_campaign(cfg4, nominal, root, resume=True, progress=False, campaign="healthy")
+    assert compiled == [] and _snapshot(root) == before

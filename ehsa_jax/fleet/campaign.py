@@ -11,7 +11,7 @@ of their own: `ehsa_jax.fleet.flight` (one flight's scenario, usage and growth),
 `ehsa_jax.fleet.records` (windows and checks: segments, conditions, simulation),
 `ehsa_jax.fleet.chunk` (the chunk step), `ehsa_jax.fleet.laws` (the fault-law bundle and a fault
 campaign's models), `ehsa_jax.fleet.schedule` (the reduced schedule, the end of a fault campaign,
-the end of a fault campaign), `ehsa_jax.fleet.placement` (devices and processes),
+the chunk on resume), `ehsa_jax.fleet.placement` (devices and processes),
 `ehsa_jax.fleet.checkpoint` (what a checkpoint holds, restore) and `ehsa_jax.fleet.identity`
 (``campaign.json``).
 
@@ -44,8 +44,9 @@ for the healthy fleet).
 **Determinism and resume.** Every random number comes from the per-aircraft keys in the state
 (split once per flight, never reused) and the fleet key, both from ``seed``, and from the fault
 models' own key (`ehsa_jax.fleet.laws`): the same seed gives the same dataset. A resumed run
-checks ``campaign.json`` (`ehsa_jax.fleet.identity`) and restores the newest intact checkpoint
-(`ehsa_jax.fleet.checkpoint`) before compiling anything, then restarts at that chunk boundary, so its dataset is bit-identical
+checks ``campaign.json`` (`ehsa_jax.fleet.identity`), restores the newest intact checkpoint
+(`ehsa_jax.fleet.checkpoint`) and checks its chunk (`ehsa_jax.fleet.schedule.check_resume_chunk`)
+before compiling anything, then restarts at that chunk boundary, so its dataset is bit-identical
 to an uninterrupted run's.
 """
 
@@ -67,10 +68,10 @@ from ..params import PairParams
 from .checkpoint import concat, payload, read_meta, restore, write_meta, zeros_like_results
 from .chunk import chunk_function
 from .config import CampaignConfig, FaultCampaign
-from .identity import _identity, _legacy_identity, unit_critical_identity
+from .identity import _identity, _legacy_identity, saved_chunk, same_campaign, unit_critical_identity
 from .laws import FaultLaws, fault_laws, fault_models, faulty_aircraft
 from .placement import campaign_mesh, place, subset_aircraft
-from .schedule import campaign_schedule, dense_decision, finished
+from .schedule import campaign_schedule, check_resume_chunk, dense_decision, finished
 from .state import FaultState, FleetState, initial
 
 # The campaign's parts, importable from here as before they had modules of their own.
@@ -194,8 +195,9 @@ def run_campaign(cfg: CampaignConfig, nominal: PairParams, out_dir: str | os.Pat
     - ``out_dir``: the healthy campaign's ``dataset.h5``, ``campaign.json`` and ``checkpoints/``; each
       fault campaign's under ``out_dir/faults/<name>/`` (None: in memory only, no checkpoints).
     - ``resume``: continue each campaign from its newest intact checkpoint (its configuration must be
-      the same: `ConfigError` otherwise; damaged ``campaign.json`` or no intact checkpoint:
-      `ehsa_jax.io.CheckpointError`, raised before anything is compiled or written).
+      the same but for the chunk, which must allow it: `ConfigError` otherwise; damaged
+      ``campaign.json`` or no intact checkpoint: `ehsa_jax.io.CheckpointError`, raised before
+      anything is compiled or written).
     - ``progress``: tqdm progress bar over flights.
     - ``campaign``: None = the healthy campaign, then every fault campaign of ``cfg.faults`` (in
       ``result.faults``); ``"healthy"`` = the healthy one alone; a fault campaign's name = that one
@@ -261,6 +263,11 @@ class _Run:
     def meta(self) -> Path | None:
         return None if self.out is None else self.out / "campaign.json"
 
+    @property
+    def where(self) -> str:
+        """The key that sets this campaign's chunk."""
+        own = self.fc is not None and self.fc.chunk
+        return f"faults.campaign[{self.fc.name}].chunk" if own else "campaign.chunk"
 
 
 def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: FaultCampaign | None, models,
@@ -295,11 +302,14 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
     done = 0
     if run.ckpt is not None and resume and io.all_steps(run.ckpt):
         # Everything that can be wrong with the folder is found here, before compiling.
-        done, (state, fleet, models), parts = _resume(run, identity, legacy, (state, fleet, models), out_info)
+        done, (state, fleet, models), parts, chunk_then = _resume(run, identity, legacy, (state, fleet, models),
+                                                                  out_info)
+        if done < stop and not finished(state, None if fc is None else run.faulty):  # flights left to fly
+            check_resume_chunk(run.where, schedule, done, chunk_then)
     elif run.ckpt is not None:
         run.ckpt.mkdir(parents=True, exist_ok=True)
         if jax.process_index() == 0:
-            write_meta(run.meta, identity, name)
+            write_meta(run.meta, identity, name, cfg.chunk)
     state, parts, done = _fly(run, schedule, fns, (fleet, models, state), parts, done, cap, stop, progress, name)
     results = concat(parts) if parts else zeros_like_results(out_info, 0)
     complete = done >= cap or finished(state, None if fc is None else run.faulty)
@@ -328,12 +338,13 @@ def _chunk_functions(run: _Run, schedule) -> dict:
 def _resume(run: _Run, identity: str, legacy: str | None, like, out_info):
     """Restore the newest intact checkpoint of ``run``'s folder after checking its ``campaign.json``.
 
-    **Returns:** ``(done, (state, fleet, models), parts)``: the flights restored, the restored trees
-    placed on the run's mesh and the results so far. **Raises:** `ConfigError` for a folder of
+    **Returns:** ``(done, (state, fleet, models), parts, chunk)``: the flights restored, the
+    restored trees placed on the run's mesh, the results so far and the chunk the checkpoints were
+    flown in (None where not recorded). **Raises:** `ConfigError` for a folder of
     another campaign; `ehsa_jax.io.CheckpointError` (`ehsa_jax.fleet.checkpoint.restore`).
     """
     saved = read_meta(run.meta)
-    if saved["config"] not in (identity, legacy):
+    if not same_campaign(saved["config"], identity, legacy):
         raise ConfigError(f"{run.ckpt}: the checkpoints belong to another configuration; cannot resume")
     state, fleet, models = like
     done, got, skipped = restore(run.ckpt, payload(state, fleet, models, None), out_info)
@@ -344,7 +355,7 @@ def _resume(run: _Run, identity: str, legacy: str | None, like, out_info):
     restored = place((got["state"], got["fleet"], got.get("models")), len(run.members), run.mesh)
     run.timings["resumed_from"] = done
     run.timings["damaged_steps"] = [s_bad for s_bad, _ in skipped]
-    return done, restored, [jax.tree.map(np.asarray, got["results"])]
+    return done, restored, [jax.tree.map(np.asarray, got["results"])], saved_chunk(saved, run.fc)
 
 
 def _fly(run: _Run, schedule, fns: dict, trees, parts: list, done: int, cap: int, stop: int, progress: bool,

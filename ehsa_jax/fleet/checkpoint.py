@@ -77,9 +77,9 @@ def read_meta(meta: Path) -> dict:
     return saved
 
 
-def write_meta(meta: Path, identity: str, name: str) -> None:
-    """Write ``campaign.json`` (atomically): the campaign's identity and its name."""
-    io.atomic_write_text(meta, json.dumps(dict(config=identity, campaign=name), indent=1))
+def write_meta(meta: Path, identity: str, name: str, chunk: int) -> None:
+    """Write ``campaign.json`` (atomically): the campaign's identity, its name and its chunk."""
+    io.atomic_write_text(meta, json.dumps(dict(config=identity, campaign=name, chunk=chunk), indent=1))
 
 
 def restore(ckpt: Path, like: dict, out_info):

@@ -23,6 +23,14 @@ fused with the usage measures under the full schedule only, which moves its flui
 an ulp in some samples (its features agree to round-off: tests/test_fleet.py). `fly_usage` with
 no record slots is the usage/fault phase alone (`usage_function`): the failure flights and fault
 sizes of a campaign without simulating a record.
+
+**The chunk is an execution setting.** Every flight's numbers depend on its key, its index and the
+state before it, never on where the chunk boundaries fall: the keys are split flight by flight,
+and the scenario of one flight is compiled the same for any number of flights per chunk and per
+device. So the healthy campaign gives the same dataset for every chunk that divides its flights
+(to the float32 round-off of the record batches, whose size the chunk sets: tests/test_fleet.py);
+a fault campaign's end and reduced schedule are decided at chunk boundaries
+(`ehsa_jax.fleet.schedule`).
 """
 
 from __future__ import annotations

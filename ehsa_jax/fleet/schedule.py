@@ -1,4 +1,4 @@
-"""Which flights of a chunk fly their records, and when a fault campaign ends.
+"""Which flights of a chunk fly their records, when a campaign ends, and which chunk sizes may resume it.
 
 **Reduced schedule** (per fault campaign, ``window_every`` N, ``check_every`` M,
 ``dense_above_pct`` p, ``usage_every`` U, ``dense_from_onset``). A rod-end life is 1,600–4,000
@@ -38,7 +38,13 @@ The measured costs and savings of N, M and U are in docs/design.md ("The campaig
 ``max_flights`` is reached (`finished`, at each chunk boundary), so the campaign holds the flights
 up to the first chunk boundary after its last failure.
 
-The decisions depend only on the checkpointed state, so a resumed run takes the same schedule.
+**The chunk on resume.** The decisions above depend only on the checkpointed state, so a resumed
+run takes the same schedule; the chunk itself is an execution setting, not part of the campaign's
+identity (`ehsa_jax.fleet.identity`), and a run may go on in chunks of another size where
+`check_resume_chunk` allows it: a run in chunks of c' restarts at a checkpointed flight that is a
+multiple of c', and a campaign with a reduced schedule keeps the chunk it was started with (its
+dense/sparse decisions fall on the chunk boundaries). A checkpoint of a campaign that is complete
+(nothing left to fly) is read back with any chunk.
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ import jax
 import numpy as np
 
 from .. import distributed as DIST
+from ..config import ConfigError
 from .config import FaultCampaign
 from .laws import FaultLaws, onset_flights
 
@@ -116,3 +123,24 @@ def dense_decision(schedule: Schedule, models, faulty: np.ndarray, laws: FaultLa
         return bool(np.any(hot))
 
     return dense
+
+
+def check_resume_chunk(where: str, schedule: Schedule, step: int, chunk_then: int | None) -> None:
+    """Refuse to go on in chunks of ``schedule.chunk`` (the value of the key ``where``) from a
+    checkpoint at flight ``step`` flown in chunks of ``chunk_then`` (None: not recorded), where the
+    dataset would be neither run's (module doc, "The chunk on resume"). Call it only when flights
+    are left to fly.
+
+    **Raises:** `ConfigError` naming both chunk sizes.
+    """
+    chunk = schedule.chunk
+    then = "an unrecorded size" if chunk_then is None else str(chunk_then)
+    if step % chunk:
+        raise ConfigError(
+            f"{where} = {chunk}: the checkpoint to resume from holds {step} flights flown in chunks of {then}, and a "
+            f"run in chunks of {chunk} restarts only at a multiple of {chunk} flights; resume in chunks of {then} "
+            f"(or of a size that divides {step})")
+    if schedule.reduced and chunk_then is not None and chunk_then != chunk:
+        raise ConfigError(
+            f"{where} = {chunk}: this campaign was flown in chunks of {chunk_then} under a reduced schedule, which "
+            f"decides dense or sparse at every chunk boundary; it goes on only in chunks of {chunk_then}")
