@@ -19,10 +19,18 @@ a collectives implementation for multi-process programs: `initialize` selects gl
 The physics is elementwise over the batch, so a multi-process run computes the same numbers as a
 single-process one up to the batch-partition effect of XLA's vectorisation (last-bit differences
 in float64; in float32 the ADC quantisation can amplify them, see `ehsa_jax.fleet`).
+
+**Whole items per process** (`independent`, `share`): a sweep of independent items (the seeds of
+``ehsa-jax run --seeds``) runs item j on process j mod N, each process alone on its own devices,
+the runtime used only to wait for the others (`barrier`) before one process gathers the results
+from the files they wrote. Inside `independent`, `is_multiprocess` is false, `devices` are this
+process's, `is_lead` is true on every process and `barrier` / `from_process_0` do nothing, so code
+written for one process (a fleet campaign, its checkpoints) runs unchanged on each.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 
@@ -58,7 +66,8 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
 
 
 def global_mesh() -> Mesh:
-    """A one-dimensional mesh named ``"batch"`` over every device of every process."""
+    """A one-dimensional mesh named ``"batch"`` over every device of every process (whatever
+    `independent` says)."""
     return Mesh(np.asarray(jax.devices()), ("batch",))
 
 
@@ -66,9 +75,43 @@ def _sharding(mesh: Mesh, ndim: int) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec("batch", *([None] * (ndim - 1))))
 
 
+_ALONE = False  # inside `independent`
+
+
 def is_multiprocess() -> bool:
-    """Whether this program is one of several processes of JAX's multi-process runtime."""
-    return jax.process_count() > 1
+    """Whether this program computes as one of several processes of JAX's multi-process runtime
+    (false inside `independent`)."""
+    return not _ALONE and jax.process_count() > 1
+
+
+def devices() -> list:
+    """The devices this program computes on: every process's (`jax.devices`), or this process's own
+    inside `independent`."""
+    return jax.local_devices() if _ALONE else jax.devices()
+
+
+def is_lead() -> bool:
+    """Whether this process writes the files its processes share: process 0, or every process
+    inside `independent` (each writes its own items' files)."""
+    return _ALONE or jax.process_index() == 0
+
+
+@contextlib.contextmanager
+def independent():
+    """Within the block, each process of the multi-process runtime computes alone on its own
+    devices (module doc, "Whole items per process"); nothing changes in a single process."""
+    global _ALONE
+    before, _ALONE = _ALONE, jax.process_count() > 1
+    try:
+        yield
+    finally:
+        _ALONE = before
+
+
+def share(items) -> list:
+    """This process's share of ``items`` for `independent` work: item j on process j mod N."""
+    items = list(items)
+    return items[jax.process_index()::jax.process_count()]
 
 
 def put(a, sharding):
@@ -125,7 +168,8 @@ def barrier(name: str, timeout_s: float = 3600.0) -> None:
 
     Through the coordination service of `initialize`, not a collective: the CPU collectives give a
     peer 30 s to join, which a process still compiling (while another found the compiled function
-    in its cache) overruns. Every process must pass the same barriers in the same order.
+    in its cache) overruns. Every process must pass the same barriers in the same order. Nothing
+    inside `independent` either (each process is then alone).
     """
     if is_multiprocess():
         from jax._src import distributed as _state

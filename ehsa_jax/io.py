@@ -491,12 +491,24 @@ def _unkey(tree):
     return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
 
 
+def _alone() -> bool:
+    """Whether this is one process of several computing alone on its own devices
+    (`distributed.independent`): its checkpoints are its own, saved and read without the other
+    processes, and orbax, which refuses a host-local array in a multi-process program, gets NumPy."""
+    from . import distributed
+
+    return jax.process_count() > 1 and not distributed.is_multiprocess()
+
+
 def _manager(path, create: bool, keep: int | None = None):
     import orbax.checkpoint as ocp
 
-    return ocp.CheckpointManager(
-        os.path.abspath(os.fspath(path)), options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=create)
-    )
+    options = dict(max_to_keep=keep, create=create)
+    if _alone():
+        me = jax.process_index()
+        options["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
+            primary_host=me, active_processes={me}, barrier_sync_key_prefix=f"process-{me}")
+    return ocp.CheckpointManager(os.path.abspath(os.fspath(path)), options=ocp.CheckpointManagerOptions(**options))
 
 
 def save_checkpoint(path: str | os.PathLike, step: int, pytree, *, keep: int | None = None) -> None:
@@ -517,7 +529,10 @@ def save_checkpoint(path: str | os.PathLike, step: int, pytree, *, keep: int | N
     with _manager(path, create=True, keep=keep) as m:
         if int(step) in m.all_steps():
             m.delete(int(step))
-        m.save(int(step), args=ocp.args.StandardSave(_unkey(pytree)), force=True)
+        tree = _unkey(pytree)
+        if _alone():
+            tree = jax.tree.map(np.asarray, tree)
+        m.save(int(step), args=ocp.args.StandardSave(tree), force=True)
         m.wait_until_finished()
 
 
@@ -552,10 +567,14 @@ def restore_checkpoint(path: str | os.PathLike, like, step: int | None = None):
         raise FileNotFoundError(f"no checkpoint under {path}")
     # A host (NumPy) leaf is read whole into every process, replicated over all devices: so a
     # checkpoint written by several processes (each its own shards) reads back in one process, and
-    # the other way round; a jax.Array leaf is read into its own sharding.
+    # the other way round; a jax.Array leaf is read into its own sharding; a process alone
+    # (`_alone`) reads NumPy.
+    alone = _alone()
     everywhere = NamedSharding(Mesh(np.asarray(jax.devices()), ("all",)), PartitionSpec())
 
     def abstract(x):
+        if alone:
+            return np.zeros(np.shape(x), x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype)
         if isinstance(x, jax.Array):
             return ocp.utils.to_shape_dtype_struct(x)
         x = np.asarray(x)

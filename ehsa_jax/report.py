@@ -51,6 +51,10 @@ DEVELOPMENT_SEEDS: tuple[int, ...] = (20261214, 20261215, 20261216)
 (docs/design.md, "The PHM system"); an evaluation never draws them."""
 
 
+SEEDS_BARRIER_S = 7 * 24 * 3600.0
+"""How long the processes of a spread `run_seeds` wait for the others to finish their seeds [s]."""
+
+
 def evaluation_seeds(master: int, k: int) -> list[int]:
     """``k`` fresh seeds for an evaluation, drawn from ``master``: the 31-bit words of
     ``numpy.random.SeedSequence(master)`` in order, development seeds and repeats skipped."""
@@ -205,24 +209,37 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
 
 
 def run_seeds(config: str | Path, out: str | Path, seeds: Sequence[int], *, progress: bool = True, figures: bool = True,
-              kind: str = "development", log=print) -> dict:
+              kind: str = "development", log=print, processes: bool = False) -> dict | None:
     """`run` for each seed into ``out/seed_<s>/``, then the table of all their units pooled
     (`ehsa_jax.phm.pool`) in ``out/report/``: ``results.json`` and ``results.md``. ``kind``:
-    "development" or "evaluation" (an evaluation refuses the `DEVELOPMENT_SEEDS`)."""
+    "development" or "evaluation" (an evaluation refuses the `DEVELOPMENT_SEEDS`). ``processes``:
+    spread the seeds over the processes of JAX's multi-process runtime (`ehsa_jax.distributed`):
+    seed j on process j mod N, each process alone on its own devices; after a barrier process 0
+    pools every seed's ``out/seed_<s>/report/results.json`` and the other processes return None."""
+    import contextlib
+
     import jax
 
+    from . import distributed as DIST
     from . import phm as P
 
     seeds = [int(s) for s in seeds]
     if kind == "evaluation" and set(seeds) & set(DEVELOPMENT_SEEDS):
         raise ValueError(f"an evaluation must not use the development seeds {sorted(set(seeds) & set(DEVELOPMENT_SEEDS))}")
     out = Path(out)
+    spread = processes and jax.process_count() > 1
     runs = {}
-    for s in seeds:
-        runs[s] = run(config, out / f"seed_{s}", progress=progress, seed=s, figures=figures, log=log)
-        # every compiled function holds mapped code pages; a process that runs several seeds
-        # would otherwise approach the kernel's limit on memory maps (LLVM then fails to compile)
-        jax.clear_caches()
+    with DIST.independent() if spread else contextlib.nullcontext():
+        for s in DIST.share(seeds) if spread else seeds:
+            runs[s] = run(config, out / f"seed_{s}", progress=progress, seed=s, figures=figures, log=log)
+            # every compiled function holds mapped code pages; a process that runs several seeds
+            # would otherwise approach the kernel's limit on memory maps (LLVM then fails to compile)
+            jax.clear_caches()
+    if spread:
+        DIST.barrier("the seeds of run_seeds", timeout_s=SEEDS_BARRIER_S)
+        if jax.process_index() != 0:
+            return None
+        runs = {s: io.read_json(out / f"seed_{s}" / "report" / "results.json") for s in seeds}
     first = runs[seeds[0]]
     pooled = P.pool({s: r["scores"] for s, r in runs.items()})
     summary = dict(config=first["config"], config_hash=first["config_hash"], seeds=seeds, kind=kind,

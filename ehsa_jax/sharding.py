@@ -14,8 +14,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 
 def batch_mesh(devices=None) -> Mesh:
-    """A one-dimensional mesh named ``"batch"`` over ``devices`` (default: all)."""
-    devices = jax.devices() if devices is None else devices
+    """A one-dimensional mesh named ``"batch"`` over ``devices`` (default: all the program computes
+    on, `ehsa_jax.distributed.devices`)."""
+    from .distributed import devices as program_devices
+
+    devices = program_devices() if devices is None else devices
     return Mesh(np.asarray(devices), ("batch",))
 
 

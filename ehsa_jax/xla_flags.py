@@ -24,6 +24,13 @@ each): best case 1.71e8 → 1.93e8 particle-steps/s, 1,000 particles of one unit
 The results differ from the thunk-by-thunk program by rounding only (the same HLO compiled into
 one kernel; float64 pair states agree to ≈ 4e-15 relative).
 
+**CPU only.** The option is XLA:CPU's: the GPU and TPU compilers read no ``xla_cpu_*`` option,
+and XLA hands LLVM only the keys of ``--xla_backend_extra_options`` that do not start with
+``xla_``, so on an accelerator it changes nothing. It is not set at all where the environment
+says that JAX runs on another backend (`cpu_backend`: ``JAX_PLATFORMS``, or the older
+``JAX_PLATFORM_NAME``, naming another platform first); where JAX picks a GPU by itself, the flag is
+set and left to XLA:CPU (docs/design.md, "On a GPU").
+
 The option is set once, when `ehsa_jax` is imported, and only if nothing in ``XLA_FLAGS`` names
 it already: a user's own ``xla_cpu_small_while_loop_byte_threshold`` (for example ``=1024``, XLA's
 default) always wins, and ``EHSA_JAX_XLA_DEFAULTS=0`` in the environment leaves ``XLA_FLAGS``
@@ -72,13 +79,21 @@ def with_device_count(flags: str, n: int) -> str:
     return f"{flags} --xla_force_host_platform_device_count={int(n)}".strip()
 
 
+def cpu_backend(environ: MutableMapping[str, str]) -> bool:
+    """Whether JAX may run this process on its CPU backend, as far as the environment says before
+    JAX starts: ``JAX_PLATFORMS`` (else ``JAX_PLATFORM_NAME``) unset, or naming ``cpu`` first."""
+    platforms = (environ.get("JAX_PLATFORMS") or environ.get("JAX_PLATFORM_NAME") or "").strip()
+    return not platforms or platforms.split(",")[0].strip().lower() == "cpu"
+
+
 def configure(environ: MutableMapping[str, str] | None = None) -> bool:
-    """Set the package's XLA options in ``environ`` (default `os.environ`) unless opted out.
+    """Set the package's XLA options in ``environ`` (default `os.environ`) unless opted out or the
+    environment selects another backend than the CPU (`cpu_backend`).
 
     **Returns:** whether ``XLA_FLAGS`` changed.
     """
     env = os.environ if environ is None else environ
-    if env.get(OPT_OUT, "1").strip().lower() in ("0", "false", "no", "off"):
+    if env.get(OPT_OUT, "1").strip().lower() in ("0", "false", "no", "off") or not cpu_backend(env):
         return False
     old = env.get("XLA_FLAGS", "")
     new = with_loop_hoisting(old)

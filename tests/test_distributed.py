@@ -173,6 +173,18 @@ def test_fleet_campaign_on_two_processes_equals_one(tmp_path):
     assert io.read_dataset(tmp_path / "two" / "faults" / "demag" / "dataset.h5").attrs["failed_aircraft"] == "1"
 
 
+def test_share_and_independent_leave_one_process_as_it_is():
+    import jax
+
+    from ehsa_jax import distributed as DIST
+
+    assert DIST.share([5, 6, 7]) == [5, 6, 7] and DIST.devices() == jax.devices()
+    with DIST.independent():
+        assert not DIST.is_multiprocess() and DIST.is_lead() and DIST.devices() == jax.local_devices()
+        DIST.barrier("nothing to wait for")
+    assert not DIST.is_multiprocess()
+
+
 def test_process_rows_partition_the_rows():
     from ehsa_jax import distributed as DIST
 
@@ -227,3 +239,36 @@ def test_join_parts_equals_the_whole_and_rejects_mismatched_parts():
         join_parts([a, dataclasses.replace(b, attrs=dict(b.attrs, seed=8))])
     with pytest.raises(ValueError, match="other X_s_var"):
         join_parts([a, dataclasses.replace(b, X_s_var=("a", "b", "z_m"))])
+
+
+def _without_times(x):
+    """A results.json tree without its wall times and timings (they differ from run to run)."""
+    if isinstance(x, dict):
+        return {k: _without_times(v) for k, v in x.items() if k not in ("timings", "wall_s")}
+    if isinstance(x, list):
+        return [_without_times(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_run_seeds_on_two_processes_equals_one(tmp_path):
+    """`ehsa-jax run --seeds 7,8` on 2 processes (1 CPU device each: seed 7 on process 0, seed 8 on
+    process 1, each alone on its device) writes the per-seed results.json of one process on 1
+    device, every entry but the wall times and timings; process 0 pools them into the same table."""
+    from ehsa_jax import io
+
+    config = Path(__file__).parent / "data" / "seeds_campaign.toml"
+    cache = tmp_path / "cache"  # shared: the single-process run reads what the two compiled
+    cli = ["-m", "ehsa_jax.cli", "run", "--config", str(config), "--seeds", "7,8", "--no-figures", "--no-progress",
+           "--host-devices", "1", "--cache-dir", str(cache)]
+    _run_two(tmp_path, "run", lambda i: cli + ["--out", str(tmp_path / "two")])
+    logs = [(tmp_path / f"run{i}.log").read_text() for i in range(2)]
+    assert "seed 7," in logs[0] and "seed 8," not in logs[0] and "seed 8," in logs[1] and "seed 7," not in logs[1]
+    one = subprocess.run([sys.executable, *cli, "--out", str(tmp_path / "one")], env=_env(), capture_output=True,
+                         text=True, timeout=3000)
+    assert one.returncode == 0, one.stdout[-2000:] + one.stderr[-3000:]
+    for s in (7, 8):
+        a, b = (io.read_json(tmp_path / run / f"seed_{s}" / "report" / "results.json") for run in ("one", "two"))
+        assert a["seed"] == s and _without_times(a) == _without_times(b), s
+    pooled = [io.read_json(tmp_path / run / "report" / "results.json") for run in ("one", "two")]
+    assert pooled[0]["seeds"] == [7, 8] and _without_times(pooled[0]) == _without_times(pooled[1])

@@ -42,6 +42,17 @@ def test_opt_out_leaves_flags_alone(value):
     assert not XF.configure(env) and env["XLA_FLAGS"] == "--x=1"
 
 
+@pytest.mark.parametrize("platforms, applied", [
+    ({}, True), ({"JAX_PLATFORMS": "cpu"}, True), ({"JAX_PLATFORMS": " CPU ,cuda"}, True),
+    ({"JAX_PLATFORMS": "cuda"}, False), ({"JAX_PLATFORMS": "cuda,cpu"}, False), ({"JAX_PLATFORMS": "tpu"}, False),
+    ({"JAX_PLATFORM_NAME": "gpu"}, False), ({"JAX_PLATFORMS": "", "JAX_PLATFORM_NAME": "cpu"}, True),
+])
+def test_the_cpu_option_is_set_only_where_jax_may_run_on_the_cpu(platforms, applied):
+    env = {"XLA_FLAGS": "--x=1", **platforms}
+    assert XF.configure(env) is applied
+    assert (OPTION in env["XLA_FLAGS"]) is applied and env["XLA_FLAGS"].startswith("--x=1")
+
+
 HOISTED = textwrap.dedent("""
     import sys
     import ehsa_jax, jax, jax.numpy as jnp

@@ -12,6 +12,13 @@ the others). With ``--seeds A,B,C`` each seed runs into ``OUT/seed_<s>/`` and ``
 the units of all; ``--evaluate K --master-seed M`` does the same for K fresh seeds drawn from M
 (`ehsa_jax.report.evaluation_seeds`), never the development seeds. ``OUT/ehsa-jax.lock`` (and one
 in each campaign folder) keeps a second command off ``OUT`` while this one runs (`ehsa_jax.lock`).
+
+**Seeds over several processes** (machines, or cores): the same command on each, with
+``--coordinator``, ``--num-processes`` and ``--process-id`` as for ``ehsa-jax fleet`` (JAX's
+multi-process runtime, `ehsa_jax.distributed`); seed j runs on process j mod N, alone on that
+process's devices, into ``OUT/seed_<s>/`` (a folder all processes reach), and process 0 writes
+``OUT/report/`` once every process has finished (`ehsa_jax.report.run_seeds`). Process 0 holds the
+locks for the group.
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     CC.add_jax_options(p, host_devices=True)
+    CC.add_distributed_options(p)
 
 
 def run(args) -> int:
@@ -64,7 +72,9 @@ def run(args) -> int:
             raise CC.CliError(f"--evaluate {args.evaluate}: expected a number of seeds >= 1")
     elif args.master_seed is not None:
         raise CC.CliError("--master-seed is read by --evaluate only")
-    CC.start_jax(args)
+    jax = CC.start_jax(args)
+    if jax.process_count() > 1 and seeds is None and args.evaluate is None:
+        raise CC.CliError(f"{jax.process_count()} processes run whole seeds: give --seeds or --evaluate")
     from .. import report as R
 
     R.load_run_config(path)  # a bad configuration fails here, before anything runs
@@ -74,7 +84,7 @@ def run(args) -> int:
         print(f"evaluation seeds from master seed {args.master_seed}: {seeds}")
     # one writer: OUT, and the campaign folder(s) a `ehsa-jax fleet --out` could be pointed at
     fleets = [out / "fleet"] if seeds is None else [out / f"seed_{s}" / "fleet" for s in seeds]
-    with CC.output_lock(out, *fleets, command=args.prog):
+    with CC.output_lock(out, *fleets, command=args.prog, processes=True):
         return _run(args, path, seeds, out)
 
 
@@ -84,13 +94,14 @@ def _run(args, path: Path, seeds: list[int] | None, out: Path) -> int:
     CC.compiling("the campaign chunks, the detectors, the classifier and the prognosers")
     kw = dict(progress=not args.no_progress, figures=not args.no_figures)
     if args.evaluate is not None:
-        summary = R.run_seeds(path, out, seeds, kind="evaluation", **kw)
+        summary = R.run_seeds(path, out, seeds, kind="evaluation", processes=True, **kw)
     elif seeds is not None:
         kind = "development" if set(seeds) <= set(R.DEVELOPMENT_SEEDS) else "mixed"
-        summary = R.run_seeds(path, out, seeds, kind=kind, **kw)
+        summary = R.run_seeds(path, out, seeds, kind=kind, processes=True, **kw)
     else:
         res = R.run(path, out, **kw)
         print(R.results_markdown(res))
         return 0
-    print(R.seeds_markdown(summary))
+    if summary is not None:  # process 0 pools the seeds
+        print(R.seeds_markdown(summary))
     return 0

@@ -2,9 +2,10 @@
 
 ::
 
-    fleet, models, state = campaign_init(cfg, nominal, fc)          # fc: a fault campaign, or None
-    fn = chunk_function(cfg, fault_laws(), mesh)                      # the chunk step, jitted
-    state, results = campaign_step(fn, fleet, models, state)          # cfg.chunk flights, results on the host
+    fleet, models, state = campaign_init(cfg, nominal)             # the healthy campaign, on one device
+    fn = chunk_function(cfg, fault_laws())                           # the chunk step, jitted
+    for _ in range(cfg.n_chunks):
+        state, results = campaign_step(fn, fleet, models, state)     # cfg.chunk flights, results on the host
 
 `run_campaign` drives that loop for every campaign of a configuration. The parts live in modules
 of their own: `ehsa_jax.fleet.flight` (one flight's scenario, usage and growth),
@@ -308,7 +309,7 @@ def _run_one(cfg: CampaignConfig, nominal: PairParams, out: Path | None, *, fc: 
             check_resume_chunk(run.where, schedule, done, chunk_then)
     elif run.ckpt is not None:
         run.ckpt.mkdir(parents=True, exist_ok=True)
-        if jax.process_index() == 0:
+        if DIST.is_lead():
             write_meta(run.meta, identity, name, cfg.chunk)
     state, parts, done = _fly(run, schedule, fns, (fleet, models, state), parts, done, cap, stop, progress, name)
     results = concat(parts) if parts else zeros_like_results(out_info, 0)
@@ -349,7 +350,7 @@ def _resume(run: _Run, identity: str, legacy: str | None, like, out_info):
     state, fleet, models = like
     done, got, skipped = restore(run.ckpt, payload(state, fleet, models, None), out_info)
     for s_bad, why in skipped:
-        if jax.process_index() == 0:
+        if DIST.is_lead():
             print(f"warning: {run.ckpt}: checkpoint step {s_bad} is damaged ({why}); resuming from step {done}",
                   flush=True)
     restored = place((got["state"], got["fleet"], got.get("models")), len(run.members), run.mesh)
@@ -370,7 +371,7 @@ def _fly(run: _Run, schedule, fns: dict, trees, parts: list, done: int, cap: int
     faulty = None if run.fc is None else run.faulty
     dense = dense_decision(schedule, models, run.faulty, run.laws)
     bar = tqdm(total=cap, initial=done, unit="flight", desc=f"{name}: {len(run.members)} of {cfg.aircraft} aircraft",
-               disable=not (progress and jax.process_index() == 0), leave=True)
+               disable=not (progress and DIST.is_lead()), leave=True)
     while done < stop and not finished(state, faulty):
         is_dense = dense(state)
         fn = fns[True] if is_dense else fns[False]()
@@ -411,7 +412,7 @@ def _dataset(run: _Run, results: dict, write: bool) -> io.Dataset:
         ds = build_dataset(run.cfg, results, None, campaign=run.fc, faulty=run.faulty, units=run.members + 1,
                            usage_measures=run.measures)
     t["dataset_s"] = time.perf_counter() - t0 - t["write_s"]
-    if out is not None and write and jax.process_index() == 0:
+    if out is not None and write and DIST.is_lead():
         t0 = time.perf_counter()
         out.mkdir(parents=True, exist_ok=True)
         io.write_dataset(out / "dataset.h5", ds)

@@ -40,15 +40,17 @@ def campaign_mesh(cfg: CampaignConfig, n_aircraft: int | None = None):
     device, or when ``cfg.shard`` is false): the largest device count dividing the aircraft, whose
     axis is then sharded; where that is one device (3 aircraft on 2 devices), every device, with the
     aircraft replicated and the flattened record batches sharded (`constrain`). Under several
-    processes, every process's devices."""
-    n = jax.device_count()
+    processes, every process's devices (`ehsa_jax.distributed.devices`: this process's alone
+    inside `ehsa_jax.distributed.independent`)."""
+    devices = DIST.devices()
+    n = len(devices)
     n_aircraft = cfg.aircraft if n_aircraft is None else n_aircraft
     if DIST.is_multiprocess():  # every process's devices take part (the state replicated where they do not divide)
-        return batch_mesh()
+        return batch_mesh(devices)
     if not cfg.shard or n < 2:
         return None
     d = max(k for k in range(1, n + 1) if n_aircraft % k == 0)
-    return batch_mesh(jax.devices()[:d] if d > 1 else jax.devices())
+    return batch_mesh(devices[:d] if d > 1 else devices)
 
 
 def _batch_spec(ndim: int) -> PartitionSpec:
@@ -60,7 +62,7 @@ def place(tree, n_aircraft: int, mesh):
     others (across processes too: `ehsa_jax.distributed.put`); without a mesh, everything on the
     first device."""
     if mesh is None:
-        dev = jax.devices()[0]
+        dev = DIST.devices()[0]
         return jax.tree.map(lambda a: jax.device_put(a, dev), tree)
     put = DIST.put if DIST.is_multiprocess() else jax.device_put
 
