@@ -13,6 +13,7 @@ compilation overlaps this process's, and collected by the last test.
 from __future__ import annotations
 
 import copy
+import json
 import os
 import subprocess
 import sys
@@ -758,6 +759,85 @@ def test_fault_campaign_resume_is_bit_identical(wear):
     assert io.datasets_equal(io.read_dataset(wear["base"] / "resumed" / "faults" / "wear" / "dataset.h5"), full.dataset)
 
 
+# ----------------------------------------------------------------------------------------------
+# The chunk is an execution setting (ehsa_jax.fleet.chunk, ehsa_jax.fleet.schedule)
+
+
+def _small_in_chunks(chunk: int):
+    """tests/data/small_campaign.toml with ``campaign.chunk = chunk`` (checkpoints every chunk), as a
+    user would edit the file to run longer chunks (a GPU's)."""
+    doc = _doc()
+    doc["campaign"].update(chunk=chunk, checkpoint_every=chunk)
+    return fleet.parse_campaign(doc, SMALL.parent)
+
+
+def _same_but_config_text(a, b) -> bool:
+    """``io.datasets_equal`` of two datasets but for their ``config`` attribute (the configuration's
+    text, which records the chunk), which must differ in the chunk and checkpoint interval alone."""
+    ca, cb = (json.loads(d.attrs["config"]) for d in (a, b))
+    for c in (ca, cb):
+        for k in ("chunk", "checkpoint_every"):
+            c["campaign"].pop(k)
+    assert ca == cb
+    return io.datasets_equal(a, dataclasses.replace(b, attrs=dict(b.attrs, config=a.attrs["config"])))
+
+
+@pytest.mark.slow
+def test_chunks_of_4_give_the_datasets_of_chunks_of_2(runs, quick, tmp_path):
+    """The whole small campaign (healthy and demagnetization) in chunks of 4 flights, one device:
+    the GPU configuration's code path (docs/design.md, "On a GPU": each campaign in fewer, larger
+    chunks). Bit-identical datasets (`io.datasets_equal`, the configuration text aside): a flight's
+    numbers do not depend on where the chunk boundaries fall, and on this CPU the record batches of
+    8 and 16 windows round alike. The fault campaign ends at flight 4 in either chunk (its faulty
+    aircraft fails after flight 3). The folder of chunks of 4 then resumes in chunks of 2."""
+    cfg, nominal = quick
+    cfg4, _ = _small_in_chunks(4)
+    demag2 = fleet.run_campaign(cfg, nominal, None, progress=False, campaign="demag")
+    four = fleet.run_campaign(cfg4, nominal, tmp_path / "four", progress=False)
+    assert four.timings["chunk"] == 4 and len(four.timings["chunk_wall_s"]) == 1  # the healthy campaign: one chunk
+    assert _same_but_config_text(runs["a"].dataset, four.dataset)
+    assert _same_but_config_text(demag2.dataset, four.faults["demag"].dataset)
+    assert four.faults["demag"].timings["flights_flown"] == demag2.timings["flights_flown"] == 4
+    again = fleet.run_campaign(cfg, nominal, tmp_path / "four", progress=False, resume=True)  # complete: read back
+    assert again.timings["resumed_from"] == 4 and again.timings["chunk_wall_s"] == []
+    assert io.datasets_equal(again.dataset, runs["a"].dataset)
+
+
+WEAR_DENSE = dataclasses.replace(WEAR, name="wear_dense", window_every=1, dense_above_pct=0.0)  # no reduced schedule
+
+
+@pytest.mark.slow
+def test_a_fault_campaign_resumed_in_longer_chunks_ends_at_their_boundary(quick, wear, tmp_path):
+    """The wear law without a reduced schedule (failures after flights 3 and 5): flown in chunks of 2
+    to flight 4, then resumed in chunks of 4, it is the campaign flown in chunks of 4 bit for bit;
+    in chunks of 2 the campaign ends at flight 6 instead of 8, and since both aircraft have failed
+    by then its rows are the same, only its flight count differs. A reduced schedule keeps its chunk:
+    the wear campaign (windows every 2nd flight until 50 %) refuses chunks of 4 from flight 4, and
+    reads back its complete folder in any chunk."""
+    cfg, nominal = quick
+    kw = dict(progress=False, laws=WEAR_LAWS, models=wear_models(cfg.jnp_dtype))
+    c2 = dataclasses.replace(cfg, faults=(WEAR_DENSE,))
+    c4 = dataclasses.replace(c2, chunk=4, checkpoint_every=4)
+    two = fleet.run_campaign(c2, nominal, None, campaign="wear_dense", **kw)
+    fleet.run_campaign(c2, nominal, tmp_path / "mixed", campaign="wear_dense", stop_after=4, **kw)
+    mixed = fleet.run_campaign(c4, nominal, tmp_path / "mixed", campaign="wear_dense", resume=True, **kw)
+    four = fleet.run_campaign(c4, nominal, None, campaign="wear_dense", **kw)
+    assert mixed.timings["resumed_from"] == 4 and mixed.timings["chunk_wall_s"] and mixed.timings["chunk"] == 4
+    assert io.datasets_equal(mixed.dataset, four.dataset)
+    assert (two.timings["flights_flown"], four.timings["flights_flown"]) == (6, 8)
+    assert two.dataset.attrs["flights"] == 6 and four.dataset.attrs["flights"] == 8
+    assert io.datasets_equal(two.dataset, dataclasses.replace(four.dataset, attrs=dict(four.dataset.attrs, flights=6)))
+    # the reduced schedule: dense and sparse chunks fall on the boundaries of chunks of 2
+    w2, w4 = wear["cfg"], dataclasses.replace(wear["cfg"], chunk=4, checkpoint_every=4)
+    fleet.run_campaign(w2, nominal, tmp_path / "reduced", campaign="wear", stop_after=4, **kw)
+    with pytest.raises(ConfigError, match=r"campaign.chunk = 4: this campaign was flown in chunks of 2 under a reduced "
+                                          r"schedule"):
+        fleet.run_campaign(w4, nominal, tmp_path / "reduced", campaign="wear", resume=True, **kw)
+    done = fleet.run_campaign(w4, nominal, wear["base"] / "resumed", campaign="wear", resume=True, **kw)
+    assert done.timings["resumed_from"] == 6 and done.timings["chunk_wall_s"] == []
+    assert io.datasets_equal(done.dataset, wear["full"].dataset)
+
+
 @pytest.mark.slow
 def test_sparse_chunk_generates_only_the_flown_records_and_they_equal_the_full_ones(quick):
     cfg, nominal = quick  # chunk of 2 flights: windows flown on flight 0 only, checks on flight 1 only
@@ -891,26 +971,13 @@ def test_fault_campaigns_give_carriers_their_own_critical_size_and_record_it(qui
 
 def _usage_phase_failures(cfg, nominal, fc, n_flights):
     """The flight after which each aircraft of fault campaign ``fc`` fails (-1: not within
-    ``n_flights``), from the usage/fault phase alone (`CMP.flight_scenario` and `CMP.advance`, as in
-    `CMP.run_chunk`; no record is simulated), and the aircraft that carry a fault."""
+    ``n_flights``), from the usage/fault phase alone (`fleet.usage_function`, that of
+    `fleet.run_chunk`; no record is simulated), and the aircraft that carry a fault."""
     laws = fleet.fault_laws()
     models = CMP.fault_models(cfg, fc, laws, nominal)
     _, st0 = CMP.initial(cfg, nominal)
-
-    @jax.jit
-    def fly(models, st0):
-        def step(st, _):
-            keys = jax.vmap(lambda k: jax.random.split(k, 2))(st.key)
-            out = jax.vmap(CMP.flight_scenario, in_axes=(0, None, None, None, None))(
-                keys[:, 1], st.flight, cfg, False, False)
-            faults, usage = jax.vmap(CMP.advance, in_axes=(0, 0, 0, 0, None, None))(
-                models, st.faults, st.usage, out["inc"], st.flight, laws)
-            failed = jnp.any(jax.vmap(laws.status)(models, faults)["failed"], axis=(1, 2))
-            return dataclasses.replace(st, key=keys[:, 0], flight=st.flight + 1, faults=faults, usage=usage), failed
-
-        return jax.lax.scan(step, st0, None, length=n_flights)[1]
-
-    failed = np.asarray(fly(models, st0))  # (flights, A)
+    _, out = fleet.usage_function(cfg, laws, n_flights)(models, st0)
+    failed = np.asarray(out["fails"]).any(axis=2).T  # (flights, A): the aircraft failed at the end of it
     first = np.where(failed.any(axis=0), np.argmax(failed, axis=0), -1)
     return first, np.asarray(models.present).reshape(cfg.aircraft, -1).any(axis=1)
 
