@@ -345,7 +345,7 @@ def table(pooled: dict) -> dict:
         c["targets"] = check_targets(mode, c)
         cases[mode] = c
     return dict(seeds=pooled["seeds"], technique=tech, prognosers=pooled["prognosers"], primary_prognoser=primary,
-                cases=cases, false_alarms=pooled["false_alarms"], classification=pooled["classification"])
+                cases=cases, prognosis_differences=pooled.get("prognosis_differences", {}), false_alarms=pooled["false_alarms"], classification=pooled["classification"])
 
 
 def check_targets(mode: str, c: dict) -> dict:
@@ -449,6 +449,14 @@ def table_markdown(t: dict, title: str) -> list[str]:
                          f"{_cell(pc.get('ra_mean'), '.3f')} | {_cell(pc.get('cra'), '.3f')} | "
                          f"{_cell(pc.get('coverage_50'), '.2f')} | {_cell(pc.get('coverage_90'), '.2f')} | "
                          f"{_cell(pc.get('crps_fh'), '.0f')} |")
+    for label, block in (t.get("prognosis_differences") or {}).items():
+        lines += ["", f"Paired differences {label}, unit by unit on the same detections (mean, 95 % interval, units; an "
+                  "interval that excludes 0 is a difference the units show):", "",
+                  "| case | PH FH | RA | CRA | CRPS FH | 50 % coverage | 90 % coverage |", "|---|---|---|---|---|---|---|"]
+        for mode, d in block.items():
+            lines.append(f"| {mode} | {_cell(d.get('ph_fh'), '+.0f')} | {_cell(d.get('ra_mean'), '+.3f')} | "
+                         f"{_cell(d.get('cra'), '+.3f')} | {_cell(d.get('crps_fh'), '+.0f')} | "
+                         f"{_cell(d.get('coverage_50'), '+.2f')} | {_cell(d.get('coverage_90'), '+.2f')} |")
     events = [f"{m}: {why}" for m, why in EVENT_DRIVEN.items() if m in t["cases"]]
     if events:
         lines += ["", "Lives that end at a memoryless event: " + "; ".join(events) + "."]

@@ -135,6 +135,10 @@ def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
         for k in ("detection_size_pct", "detection_delay_fh", "indicators", "n_units", "prognosis"):
             assert k in c, (mode, k)
         assert c["n_units"] == 3
+        for name in ("paper", "physics"):  # both prognosers, on the same detections
+            assert c["prognosis"][name]["n_units"] == 3, (mode, name)
+            for k in ("ra_mean", "cra", "coverage_50", "coverage_90", "crps_fh"):
+                assert k in c["prognosis"][name], (mode, name, k)
     assert len(data["folds"]) == 6 and data["evaluation"] == "loao"
     fa = data["table"]["false_alarms"]
     assert set(fa["groups"]) == {"healthy_fleet", "siblings", "before_onset"}

@@ -28,6 +28,8 @@ r"""Scoring a PHM system's outcome against the truth, unit by unit, with interva
   life (`ehsa_jax.phm.forecast.score_forecast`), the mean over the scored units of each metric;
   carriers undetected or diagnosed with another mode are counted and listed, not scored. Each
   scored unit keeps its prediction series (times, median, 5 % and 95 % RUL) for the figures.
+  `pool` adds, for every prognoser after the first, its paired difference from the first, unit by
+  unit (`paired_differences`): the comparison a user of two methods needs.
 
 Every mean comes with a 95 % interval, the percentile interval of `bootstrap_interval` (resampling
 the units, within each seed when several seeds are pooled by `pool`), and the number of units
@@ -361,6 +363,37 @@ def _pool_prognosis(rows: list[dict], strata: list) -> dict:
     return out
 
 
+PAIRED_METRICS: tuple[str, ...] = ("ph_fh", "ra_mean", "cra", "crps_fh", "coverage_50", "coverage_90")
+"""The figures `paired_differences` compares between prognosers."""
+
+
+def paired_differences(rows: list[dict], strata: list, prognosers: Sequence[str]) -> dict:
+    """Each prognoser after the first against the first, unit by unit: per mode and figure of
+    `PAIRED_METRICS`, the mean over the units both scored of (that prognoser's figure − the
+    first's), its 95 % interval (bootstrap over those units, within each stratum) and their number,
+    as ``{"<p> − <first>": {mode: {figure: {mean, ci95, n_units}}}}``. Both see the same detections
+    and folds, so the unit-to-unit spread that the two intervals of `pool` each carry cancels here:
+    a difference whose interval excludes 0 is one the units show."""
+    if len(prognosers) < 2:
+        return {}
+    ref = prognosers[0]
+    by = {}
+    for r, s in zip(rows, strata):
+        if r["status"] == "scored":
+            by[(r["prognoser"], s, r["mode"], r["campaign"], r["aircraft"], r["actuator"])] = r
+    out: dict = {}
+    for p in prognosers[1:]:
+        block: dict = {}
+        for mode in [m for m in _MODES if any(k[2] == m for k in by)]:
+            pairs = [(by[k], by[(ref, *k[1:])], k[1]) for k in by
+                     if k[0] == p and k[2] == mode and (ref, *k[1:]) in by]
+            if pairs:
+                block[mode] = {name: _summary([a.get(name, np.nan) - b.get(name, np.nan) for a, b, _ in pairs],
+                                              [s for _, _, s in pairs]) for name in PAIRED_METRICS}
+        out[f"{p} − {ref}"] = block
+    return out
+
+
 def pool(scores: dict) -> dict:
     """The pooled table of one or more studies' `score` results (``{seed: score(...)}``): per
     case and figure the mean over all units of all seeds, its 95 % interval (bootstrap over the
@@ -380,4 +413,5 @@ def pool(scores: dict) -> dict:
                 detection=det, false_alarms=_pool_fa(fa_rows, techniques, fa_seeds),
                 classification=_pool_classification([scores[s]["classification"] for s in seeds],
                                                     (HEALTHY, *first["modes"])),
-                prognosis=_pool_prognosis(pr_rows, pr_strata))
+                prognosis=_pool_prognosis(pr_rows, pr_strata),
+                prognosis_differences=paired_differences(pr_rows, pr_strata, first["prognosers"]))
