@@ -41,7 +41,8 @@ def plot_case(case: str, per: dict, out: Path, alpha: float = 0.2) -> list[str]:
 
     progs = sorted(per)
     units = sorted({(s, a) for p in progs for s, a, _, _ in per[p]})
-    fig, axes = plt.subplots(len(units), 1, figsize=(7.0, 2.2 * len(units)), squeeze=False, sharex=False)
+    fig, axes = plt.subplots(len(units), 1, figsize=(7.0, 2.2 * len(units)), squeeze=False, sharex=False,
+                             layout="constrained")
     for ax, (seed, aircraft) in zip(axes[:, 0], units):
         for j, p in enumerate(progs):
             for s, a, ser, t_eol in per[p]:
