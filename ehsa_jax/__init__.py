@@ -50,6 +50,8 @@ _EXPORTS: dict[str, str] = {
     "sample_fleet": "fleet",
     # fault models
     "AbstractFault": "faults",
+    "FaultMode": "faults",
+    "register_mode": "faults",
     "FaultState": "faults",
     "FaultModels": "faults",
     "sample_fault_models": "faults",

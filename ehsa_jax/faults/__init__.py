@@ -1,8 +1,11 @@
 """Physics-of-failure fault models of the EHSA pair (the paper §10.4, §11.4-11.7; docs/model.md §3).
 
+- `FaultMode`, `register_mode`, `modes`, `mode` (`registry`): the fault modes, each declared once
+  in its module (law, constants, critical size, dataset column, the paper's figures, prognosis
+  hooks); every list of modes in the package is derived from the registry.
 - `FaultState`, `T_VARS`: the true fault sizes per actuator and their dataset column names;
   `AbstractFault`: the contract of a fault model (`base`).
-- The four modes: `SpringCrack` (`crack`, Paris law and the cracked blade's compliance),
+- The four built-in modes: `SpringCrack` (`crack`, Paris law and the cracked blade's compliance),
   `MagnetDemagnetization` (`demagnetization`, magnet thermal state and over-temperature loss),
   `JetPipeDistortion` (`jet_pipe`, gust exceedances → offset → null bias), `RodEndWear`
   (`backlash`, Archard wear of the rod-end bearing).
@@ -31,3 +34,8 @@ from .models import healthy_models as healthy_models
 from .models import sample_fault_models as sample_fault_models
 from .models import unit_criticals as unit_criticals
 from .models import usage_measures as usage_measures
+from .registry import FaultMode as FaultMode
+from .registry import mode as mode
+from .registry import modes as modes
+from .registry import register_mode as register_mode
+from .registry import unregister_mode as unregister_mode

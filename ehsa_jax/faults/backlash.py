@@ -20,11 +20,13 @@ from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .. import paths
 from ..params import PairParams
 from .base import AbstractFault
+from .registry import FaultMode
 
 
 def wear_increment(bearing_work_nm, wear_coeff, bearing_area_m2):
@@ -83,3 +85,26 @@ DEFAULTS: dict[str, tuple[float, float, float, str]] = {
     "bearing_width_m": (0.020, 0.005, 0.1, "liner width W_b [m]"),
     "limit_m": (0.3e-3, 1.0e-5, 2.0e-3, "backlash limit (docs/model.md §0) [m]"),
 }
+
+
+def law_constants(constants) -> dict:
+    """The fleet's known constants of the law (`ehsa_jax.phm.usage_laws`): the backlash limit [m]
+    and the failure fraction."""
+    c = dict(constants)
+    return dict(critical=float(c["limit_m"]), fraction=RodEndWear.failure_fraction)
+
+
+def rate_table(usage, k: dict, grid_pct):
+    r"""Each flight's rate 100 W_f / B_c [% per unit of θ = 2 k_s/(D_b W_b)] from the on-board bearing
+    work ``(F,)`` [N m]. **Returns:** ``(grid (1,), table (F, 1))``."""
+    del grid_pct
+    w = np.asarray(usage["ob_bearing_work_nm"], float)
+    return np.ones(1), (100.0 * w / k["critical"])[:, None]
+
+
+MODE = FaultMode(
+    name="backlash", law=RodEndWear, defaults=DEFAULTS, pct_name="backlash",
+    targets=dict(detection_size_pct=8.7, ra_mean=0.74, cra=0.866, ph_fh=500.0),
+    law_constants=law_constants, rate_table=rate_table,
+)
+"""The rod-end wear (`ehsa_jax.faults.registry`); the paper's figures: §11.7."""

@@ -8,6 +8,7 @@ the faults appear and the constants of each law (parsed and validated at load ti
     onset_min_flight = 50     # onset flight uniform in [min, max] (0-based flight index): each
     onset_max_flight = 60     # actuator first gets a healthy baseline
     [faults.crack]            # one sub-table per mode present: crack, demagnetization, jet_pipe, backlash
+                              # (the registered modes, `ehsa_jax.faults.registry`)
     count = 3                 # aircraft drawn at random for this mode (the paper: 3 of 10), or
     # aircraft = [1, 4, 7]    # the aircraft (1-based) that carry it
     actuator = "random"       # which actuator: "random" (one, drawn), "1", "2" or "both"
@@ -27,23 +28,23 @@ from types import MappingProxyType
 from typing import Any, Mapping
 
 from ..config import ConfigError
-from . import backlash, crack, demagnetization, jet_pipe
+from . import registry
+from .registry import CRITICAL_SOURCES as CRITICAL_SOURCES
 
-MODES: tuple[str, ...] = ("crack", "demagnetization", "jet_pipe", "backlash")
-"""Fault modes in the order of `ehsa_jax.faults.T_VARS`."""
-MODE_DEFAULTS: dict[str, dict[str, tuple[float, float, float, str]]] = {
-    "crack": crack.DEFAULTS, "demagnetization": demagnetization.DEFAULTS,
-    "jet_pipe": jet_pipe.DEFAULTS, "backlash": backlash.DEFAULTS,
-}
+MODES = registry.MODES
+"""Fault modes in the order of `ehsa_jax.faults.T_VARS` (the registry's, live)."""
+MODE_DEFAULTS: Mapping[str, Mapping[str, tuple[float, float, float, str]]] = registry.Table(lambda m: m.defaults)
+"""Each mode's constants ``{key: (default, low, high, meaning [unit])}`` (live)."""
 ACTUATORS = ("random", "1", "2", "both")
-CRITICAL_SOURCES = ("unit", "constant")
-DEFAULT_CRITICAL_SOURCE: dict[str, str] = {"jet_pipe": "unit", "demagnetization": "constant"}
+DEFAULT_CRITICAL_SOURCE: Mapping[str, str] = registry.Table(lambda m: m.critical_source,
+                                                            lambda m: m.critical_source is not None)
 """The modes whose critical size can be each unit's own (their `ehsa_jax.faults.base.AbstractFault.
-unit_critical`) and the default of each. The jet pipe fails where its own valve's null bias reaches the integrator authority (the law's
+unit_critical`) and the default of each (`ehsa_jax.faults.registry.FaultMode.critical_source`):
+the jet pipe fails where its own valve's null bias reaches the integrator authority (the law's
 definition); the demagnetization at one loss-of-control number of the nominal pair, as the paper
 states it: with each unit's own, the baseline-relative indicators cannot see a unit's margin, and
 the demagnetization case degraded on both seeds measured (docs/design.md, "Failure margins")."""
-UNIT_CRITICAL_MODES: frozenset[str] = frozenset(DEFAULT_CRITICAL_SOURCE)
+UNIT_CRITICAL_MODES = registry.NameSet(lambda m: m.name, lambda m: m.critical_source is not None)
 ONSET_MIN, ONSET_MAX = 50, 60
 
 
@@ -76,12 +77,15 @@ class FaultSpec:
     exclusive: bool = True
 
     def mode(self, name: str) -> ModeSpec:
-        return self.modes[MODES.index(name)]
+        for m in self.modes:
+            if m.name == name:
+                return m
+        raise KeyError(f"FaultSpec: no mode {name!r}; modes: {', '.join(m.name for m in self.modes)}")
 
 
 def default_constants(mode: str) -> dict[str, float]:
     """The default constants of a mode's law."""
-    return {k: v[0] for k, v in MODE_DEFAULTS[mode].items()}
+    return registry.mode(mode).default_constants()
 
 
 def _int(where: str, value: Any, lo: int, hi: int | None = None) -> int:

@@ -43,6 +43,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import paths
 from ..params import PairParams
 from .base import AbstractFault
+from .registry import FaultMode
 
 
 @dataclass(frozen=True)
@@ -197,3 +198,35 @@ DEFAULTS: dict[str, tuple[float, float, float, str]] = {
     "flow_stress_pa": (1.2e9, 1.0e8, 3.0e9, "R_m of the blade for the ligament collapse [Pa]"),
     "current_limit_a": (8.0e-3, 1.0e-4, 0.1, "servo current limit: the peak spring moment [A]"),
 }
+
+
+def law_constants(constants) -> dict:
+    """The fleet's known constants of the law (`ehsa_jax.phm.usage_laws`): a_c [m] from the table's
+    flow stress and current limit (`critical_depth`), the failure fraction, m and ΔK_th [MPa√m]."""
+    c = dict(constants)
+    a_c = critical_depth(BLADE.moment_per_amp * c["current_limit_a"], c["flow_stress_pa"])
+    return dict(critical=float(a_c), fraction=SpringCrack.failure_fraction, paris_m=float(c["paris_m"]),
+                dk_th_mpa=float(c["dk_th_mpa"]))
+
+
+def rate_table(usage, k: dict, grid_pct):
+    r"""Each flight's rate at the sizes ``grid_pct`` (G,) [%]: (100/a_c) Σ_b n_b ΔK_b(a)^m 1[ΔK_b ≥ ΔK_th]
+    with a = s a_c/100, from the on-board rainflow bins (counts, range sums [A]) ``(F, B)``
+    (one Euler step per flight: the law's own RK4 in the flight fraction differs by < 1e-3 of a
+    flight's growth at these rates). **Returns:** ``(grid (G,), table (F, G))``."""
+    counts = np.asarray(usage["ob_spring_cycles"], float)
+    sums = np.asarray(usage["ob_spring_range_sum_a"], float)
+    dm = np.where(counts > 0, sums / np.where(counts > 0, counts, 1.0), 0.0) * BLADE.moment_per_amp  # (F, B)
+    grid = np.asarray(grid_pct)
+    a = grid * k["critical"] / 100.0
+    dk = np.asarray(stress_intensity_mpa(jnp.asarray(a)[None, :, None], jnp.asarray(dm)[:, None, :]))  # (F, G, B)
+    rate = np.sum(np.where(dk >= k["dk_th_mpa"], counts[:, None, :] * dk ** k["paris_m"], 0.0), axis=-1)
+    return grid, 100.0 / k["critical"] * rate
+
+
+MODE = FaultMode(
+    name="crack", law=SpringCrack, defaults=DEFAULTS, pct_name="crack",
+    targets=dict(detection_size_pct=15.3, ra_mean=0.88, cra=0.845, ph_fh=44.0),
+    law_constants=law_constants, rate_table=rate_table,
+)
+"""The feedback-spring crack (`ehsa_jax.faults.registry`); the paper's figures: §11.4."""

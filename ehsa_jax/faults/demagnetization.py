@@ -38,6 +38,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import paths
 from ..params import PairParams
 from .base import AbstractFault
+from .registry import FaultMode
 from .usage import MAGNET_T0_GRID_K
 
 
@@ -137,3 +138,32 @@ DEFAULTS: dict[str, tuple[float, float, float, str]] = {
     "critical": (0.124, 0.01, 0.95, "loss-of-control demagnetization of the nominal pair (loss_of_control_demag); "
                  "every unit's unless critical_source = \"unit\" [-]"),
 }
+
+
+def law_constants(constants) -> dict:
+    """The fleet's known constants of the law (`ehsa_jax.phm.usage_laws`): the critical D of the
+    table, the failure fraction and the mean threshold T0 [K]."""
+    c = dict(constants)
+    return dict(critical=float(c["critical"]), fraction=MagnetDemagnetization.failure_fraction, t0_k=float(c["t0_k"]))
+
+
+def rate_table(usage, k: dict, grid_pct):
+    r"""Each flight's rate (100/D_c) ∫⟨T_m − T0⟩ dt [% per unit of m_th] at the fleet's mean T0,
+    interpolated on the on-board excess grid ``(F, G_T)`` (`MAGNET_T0_GRID_K`); the unit's own T0
+    is absorbed by its θ = m_th. **Returns:** ``(grid (1,), table (F, 1))``."""
+    del grid_pct
+    ex = np.asarray(usage["ob_magnet_excess_ks"], float)
+    e = np.array([np.interp(k["t0_k"], np.asarray(MAGNET_T0_GRID_K), row) for row in ex])
+    return np.ones(1), (100.0 / k["critical"] * e)[:, None]
+
+
+MODE = FaultMode(
+    name="demagnetization", law=MagnetDemagnetization, defaults=DEFAULTS, pct_name="demag",
+    critical_source="constant",
+    targets=dict(detection_size_pct=18.9, ra_mean=0.862, cra=0.834, ph_fh=42.0),
+    law_constants=law_constants, rate_table=rate_table,
+)
+"""The magnet's demagnetization (`ehsa_jax.faults.registry`); the paper's figures: §11.5. Its critical
+size defaults to one loss-of-control number of the nominal pair, as the paper states it: with
+each unit's own, the baseline-relative indicators cannot see a unit's margin, and the case
+degraded on both seeds measured (docs/design.md, "Failure margins")."""

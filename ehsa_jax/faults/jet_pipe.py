@@ -33,6 +33,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import paths
 from ..params import PairParams
 from .base import AbstractFault
+from .registry import FaultMode
 from .usage import GUST_THRESHOLD_GRID_N
 
 
@@ -144,3 +145,34 @@ DEFAULTS: dict[str, tuple[float, float, float, str]] = {
     "critical_m": (21.3e-6, 1.0e-6, 50.0e-6, "offset whose null bias reaches the integrator authority on the nominal pair "
                    "(critical_offset); every unit's with critical_source = \"constant\" [m]"),
 }
+
+
+def law_constants(constants) -> dict:
+    """The fleet's known constants of the law (`ehsa_jax.phm.usage_laws`): the failure fraction and
+    the gust threshold F_th [N] (the critical offset is each unit's own, absorbed by its θ)."""
+    c = dict(constants)
+    return dict(fraction=JetPipeDistortion.failure_fraction, threshold_n=float(c["threshold_n"]))
+
+
+def rate_table(usage, k: dict, grid_pct):
+    r"""Each flight's rate 100 E_f(F_th) [% per unit of θ = 1/(k_jp x_c)], the on-board gust excess
+    ``(F, G_F)`` interpolated in log F on `GUST_THRESHOLD_GRID_N`. **Returns:** ``(grid (1,), table (F, 1))``."""
+    del grid_pct
+    ex = np.asarray(usage["ob_gust_excess_n"], float)
+    lg = np.log(np.asarray(GUST_THRESHOLD_GRID_N))
+    e = np.array([np.interp(math.log(k["threshold_n"]), lg, row) for row in ex])
+    return np.ones(1), (100.0 * e)[:, None]
+
+
+MODE = FaultMode(
+    name="jet_pipe", law=JetPipeDistortion, defaults=DEFAULTS, pct_name="jet_offset",
+    critical_source="unit",
+    targets=dict(detection_size_pct=13.4, ra_mean=0.823, cra=0.802),
+    event_driven="the jet pipe is bent by gusts past a threshold, a few severe-turbulence flights carrying most of a "
+                 "life's growth (docs/model.md §3.3): near the end of a life the true RUL goes to zero while the wait for "
+                 "the next gust does not, so RA is unbounded below; its coverage and CRPS score it as well",
+    law_constants=law_constants, rate_table=rate_table,
+)
+"""The jet-pipe distortion (`ehsa_jax.faults.registry`); the paper's figures: §11.6 (no PH given).
+Its critical size defaults to each unit's own: it fails where its own valve's null bias reaches the
+integrator authority (the law's definition)."""

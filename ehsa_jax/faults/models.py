@@ -1,9 +1,9 @@
 """The fault models of a fleet: sampling, growth after each flight, effect on the parameters and
 the failure status (the interface the campaign calls, `ehsa_jax.fleet`).
 
-- `FaultModels`: the four fault models (`SpringCrack`, `MagnetDemagnetization`,
-  `JetPipeDistortion`, `RodEndWear`) of one aircraft, every leaf ``(2,)`` per actuator (``(A, 2)``
-  in a fleet).
+- `FaultModels`: the fault model of every registered mode (`ehsa_jax.faults.registry`: the
+  built-in `SpringCrack`, `MagnetDemagnetization`, `JetPipeDistortion`, `RodEndWear`) of one
+  aircraft, every leaf ``(2,)`` per actuator (``(A, 2)`` in a fleet).
 - `sample_fault_models(key, spec, n_aircraft, dtype, fleet)`: which aircraft and actuator carry
   which mode (`ehsa_jax.faults.config.FaultSpec`), onset flights, initial sizes, growth constants
   and, given the fleet's parameters, each carrier's own critical size where the mode's is a
@@ -17,6 +17,8 @@ the failure status (the interface the campaign calls, `ehsa_jax.fleet`).
 
 from __future__ import annotations
 
+from typing import Mapping
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -24,17 +26,12 @@ import numpy as np
 from jaxtyping import Array, Int
 
 from ..params import PairParams
-from .backlash import RodEndWear
-from .base import T_VARS, AbstractFault, FaultState
+from . import registry
+from .base import T_VARS, AbstractFault, Fields, FaultState
 from .config import MODES, FaultSpec, ModeSpec, default_constants, parse_faults
-from .crack import SpringCrack
-from .demagnetization import MagnetDemagnetization
-from .jet_pipe import JetPipeDistortion
 
-CLASSES: dict[str, type[AbstractFault]] = {
-    "crack": SpringCrack, "demagnetization": MagnetDemagnetization, "jet_pipe": JetPipeDistortion,
-    "backlash": RodEndWear,
-}
+CLASSES: Mapping[str, type[AbstractFault]] = registry.Table(lambda m: m.law)
+"""Each registered mode's fault model class, in the registry's order (live)."""
 
 
 def usage_measures(modes) -> tuple[str, ...]:
@@ -42,38 +39,49 @@ def usage_measures(modes) -> tuple[str, ...]:
     ``modes`` read: what a campaign flying only those modes needs to compute."""
     from .usage import MEASURES
 
-    need = {CLASSES[m].measure for m in modes}
+    need = {registry.mode(m).measure for m in modes}
     return tuple(m for m in MEASURES if m in need)
 
 
-class FaultModels(eqx.Module):
-    """The fault models of one aircraft (leaves ``(2,)``) or a fleet (``(A, 2)``), in the order of
-    `T_VARS`."""
+class FaultModels(Fields):
+    """The fault models of one aircraft (leaves ``(2,)``) or a fleet (``(A, 2)``): one field per
+    registered mode, named for it (``crack``, ``demagnetization``, ``jet_pipe``, ``backlash``, ...),
+    in the order of `T_VARS`."""
 
-    crack: SpringCrack
-    demagnetization: MagnetDemagnetization
-    jet_pipe: JetPipeDistortion
-    backlash: RodEndWear
+    __slots__ = ()
+
+    @classmethod
+    def _names_now(cls) -> tuple[str, ...]:
+        return tuple(MODES)
 
     def all(self) -> tuple[AbstractFault, ...]:
-        return (self.crack, self.demagnetization, self.jet_pipe, self.backlash)
+        """The models, in order."""
+        return self._values
 
     @property
     def present(self):
-        """Which modes each actuator carries, ``(*a, 2, 4)`` bool."""
+        """Which modes each actuator carries, ``(*a, 2, n_modes)`` bool."""
         return jnp.stack([m.present for m in self.all()], axis=-1)
 
 
+def _mode_keys(key, n: int):
+    """``n`` keys, one per mode: the built-in modes' from one split (their draws as they always
+    were), each added mode's ``fold_in(key, index)`` (so adding a mode changes no other's draws)."""
+    nb = len(registry.BUILTIN)
+    keys = list(jax.random.split(key, nb))
+    return keys[:n] + [jax.random.fold_in(key, j) for j in range(nb, n)]
+
+
 def assign_aircraft(key, spec: FaultSpec, n_aircraft: int) -> np.ndarray:
-    """Which aircraft carry which mode, ``(A, 4)`` bool (explicit lists, then random draws; with
+    """Which aircraft carry which mode, ``(A, n_modes)`` bool (explicit lists, then random draws; with
     ``exclusive`` the draws avoid aircraft that already carry a mode)."""
-    out = np.zeros((n_aircraft, len(MODES)), bool)
+    out = np.zeros((n_aircraft, len(spec.modes)), bool)
     for j, m in enumerate(spec.modes):
         if m.aircraft is not None:
             if max(m.aircraft) > n_aircraft:
                 raise ValueError(f"faults.{m.name}.aircraft = {list(m.aircraft)}: the fleet has {n_aircraft} aircraft")
             out[np.asarray(m.aircraft) - 1, j] = True
-    keys = jax.random.split(key, len(MODES))
+    keys = _mode_keys(key, len(spec.modes))
     for j, m in enumerate(spec.modes):
         if m.aircraft is None and m.count > 0:
             pool = np.nonzero(~out.any(axis=1))[0] if spec.exclusive else np.arange(n_aircraft)
@@ -104,14 +112,14 @@ def sample_fault_models(key, spec: FaultSpec, n_aircraft: int, dtype, fleet: Pai
     """
     k_assign, k_act, k_const = jax.random.split(key, 3)
     carriers = assign_aircraft(k_assign, spec, n_aircraft)
-    act_keys = jax.random.split(k_act, len(MODES))
-    const_keys = jax.random.split(k_const, len(MODES))
+    act_keys = _mode_keys(k_act, len(spec.modes))
+    const_keys = _mode_keys(k_const, len(spec.modes))
     models = {}
-    for j, (name, m) in enumerate(zip(MODES, spec.modes)):
+    for j, m in enumerate(spec.modes):
         present = jnp.asarray(carriers[:, j:j + 1] & _actuators(act_keys[j], m, n_aircraft))
         keys = jax.random.split(const_keys[j], n_aircraft)
-        cls = CLASSES[name]
-        models[name] = jax.vmap(lambda k, p, cls=cls, m=m: cls.sample(k, m, p, dtype))(keys, present)
+        cls = registry.mode(m.name).law
+        models[m.name] = jax.vmap(lambda k, p, cls=cls, m=m: cls.sample(k, m, p, dtype))(keys, present)
     models = FaultModels(**models)
     return models if fleet is None else unit_criticals(models, spec, fleet)
 
@@ -125,14 +133,15 @@ def unit_criticals(models: FaultModels, spec: FaultSpec, fleet: PairParams) -> F
     from ..params import astype
 
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    for name, m in zip(MODES, spec.modes):
+    for m in spec.modes:
+        name = m.name
         if m.critical_source != "unit":
             continue
         mode = getattr(models, name)
         present = np.asarray(mode.present)
         crit = np.array(mode.critical)
         for a, j in zip(*np.nonzero(present)):
-            crit[a, j] = CLASSES[name].unit_critical(astype(jax.tree.map(lambda x: x[a], fleet), dtype), int(j))
+            crit[a, j] = registry.mode(name).law.unit_critical(astype(jax.tree.map(lambda x: x[a], fleet), dtype), int(j))
         models = eqx.tree_at(lambda t: getattr(t, name).critical, models, jnp.asarray(crit, mode.critical.dtype))
     return models
 
@@ -148,21 +157,20 @@ def grow(models: FaultModels, faults: FaultState, usage, flight_usage: dict, fli
     del usage
     sizes = {m.field: m.step(faults, flight_usage, flight_index).astype(getattr(faults, m.field).dtype)
              for m in models.all()}
-    return FaultState(**sizes)
+    return FaultState._make(faults.names, [sizes[n] for n in faults.names])
 
 
 def apply_faults(params: PairParams, faults: FaultState) -> PairParams:
-    """The parameters of a pair with fault state ``faults`` ``(2,)``: k_w(a) of the cracked spring,
-    D added to ``torque_motor.demag``, the offset to ``first_stage.x_j0`` and the free play to
-    ``mechanics.backlash`` (each mode's `effect`)."""
-    for name in MODES:
-        cls = CLASSES[name]
-        params = cls.effect(params, getattr(faults, cls.field))
+    """The parameters of a pair with fault state ``faults`` ``(2,)``: each registered mode's
+    `effect`, in order (k_w(a) of the cracked spring, D added to ``torque_motor.demag``, the offset
+    to ``first_stage.x_j0``, the free play to ``mechanics.backlash``, then the added modes')."""
+    for m in registry.modes():
+        params = m.law.effect(params, getattr(faults, m.field))
     return params
 
 
 def fault_status(models: FaultModels, faults: FaultState) -> dict:
-    """Size in % of critical ``size_pct`` ``(*a, 2, 4)``, ``failed`` ``(*a, 2, 4)`` (present and at
+    """Size in % of critical ``size_pct`` ``(*a, 2, n_modes)``, ``failed`` ``(*a, 2, n_modes)`` (present and at
     failure_fraction · critical) and ``health`` ``(*a, 2)`` int32: 0 healthy, 1 degrading (a fault
     has appeared), 2 failed."""
     ms = models.all()
