@@ -27,30 +27,23 @@ import hashlib
 import json
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from . import io
 from .config import ConfigError, load_toml
+from .faults import registry
 from .faults.config import MODES
 
-TARGETS: dict[str, dict[str, float]] = {
-    "crack": dict(detection_size_pct=15.3, ra_mean=0.88, cra=0.845, ph_fh=44.0),
-    "demagnetization": dict(detection_size_pct=18.9, ra_mean=0.862, cra=0.834, ph_fh=42.0),
-    "jet_pipe": dict(detection_size_pct=13.4, ra_mean=0.823, cra=0.802),
-    "backlash": dict(detection_size_pct=8.7, ra_mean=0.74, cra=0.866, ph_fh=500.0),
-}
+TARGETS: Mapping[str, Mapping[str, float]] = registry.Table(lambda m: dict(m.targets), lambda m: bool(m.targets))
 """The paper's figures (§11.4–11.7), the floor of each case: detection at no more than the size, RA,
-CRA and PH at least the value (no PH is given for the jet pipe)."""
+CRA and PH at least the value (no PH is given for the jet pipe); each mode's
+`ehsa_jax.faults.registry.FaultMode.targets` (live)."""
 
 CLASSIFICATION_TARGET = 0.95
 
-EVENT_DRIVEN: dict[str, str] = {
-    "jet_pipe": "the jet pipe is bent by gusts past a threshold, a few severe-turbulence flights carrying most of a "
-                "life's growth (docs/model.md §3.3): near the end of a life the true RUL goes to zero while the wait for "
-                "the next gust does not, so RA is unbounded below; its coverage and CRPS score it as well",
-}
+EVENT_DRIVEN: Mapping[str, str] = registry.Table(lambda m: m.event_driven, lambda m: m.event_driven is not None)
 """Cases whose life ends at a memoryless event: RA has no lower bound there (the report says so)."""
 
 DEVELOPMENT_SEEDS: tuple[int, ...] = (20261214, 20261215, 20261216)

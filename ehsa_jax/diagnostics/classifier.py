@@ -6,7 +6,8 @@ nominal and actual feature values", trained by "Bayesian regulation backpropagat
 
 - **Model.** ``eqx.nn.MLP`` (tanh hidden layers) from the standardised differences
   $\delta = x_{act} - x_{nom}$ (shift and scale fitted on the training rows) to class logits, with
-  a softmax likelihood over the classes (`CLASSES`: crack, demagnetization, jet pipe, backlash).
+  a softmax likelihood over the classes (`CLASSES`: the registered fault modes, crack,
+  demagnetization, jet pipe, backlash, ...).
 - **Objective.** $M(w) = \beta E_D + \alpha E_W$ with $E_D = -\sum_i \log p(y_i | \delta_i, w)$
   (cross-entropy, summed) and $E_W = \tfrac12 \lVert w \rVert^2$ (every weight and bias).
 - **β fixed at 1.** ``trainbr`` re-estimates β = (N − γ)/(2E_D) because its squared-error
@@ -47,7 +48,10 @@ import optax
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
-CLASSES: tuple[str, ...] = ("crack", "demagnetization", "jet_pipe", "backlash")
+from ..faults import registry
+
+CLASSES = registry.MODES
+"""The fault classes: the registered fault modes, in order (`ehsa_jax.faults.registry`; live)."""
 
 
 class TrainConfig(eqx.Module):
@@ -172,10 +176,12 @@ def _evidence(mlp, z, y, w, alpha):
 
 
 def init_classifier(
-    key: PRNGKeyArray, x: Float[ArrayLike, "N F"], n_classes: int = len(CLASSES), *,
+    key: PRNGKeyArray, x: Float[ArrayLike, "N F"], n_classes: int | None = None, *,
     weights: Optional[Float[ArrayLike, " N"]] = None, config: TrainConfig = TrainConfig(),
 ) -> FaultClassifier:
-    """An untrained :class:`FaultClassifier` whose standardisation is fitted on the (weighted) rows of ``x``."""
+    """An untrained :class:`FaultClassifier` whose standardisation is fitted on the (weighted) rows of
+    ``x``; ``n_classes`` K (default: one per entry of `CLASSES`)."""
+    n_classes = len(CLASSES) if n_classes is None else n_classes
     x = jnp.asarray(x)
     w = jnp.ones(x.shape[:1], x.dtype) if weights is None else jnp.asarray(weights, x.dtype)
     wn = w / jnp.sum(w)
@@ -187,12 +193,11 @@ def init_classifier(
     return FaultClassifier(mlp=mlp, shift=shift, scale=scale)
 
 
-@eqx.filter_jit
 def fit(
     key: PRNGKeyArray,
     x: Float[ArrayLike, "N F"],
     y: Int[ArrayLike, " N"],
-    n_classes: int = len(CLASSES),
+    n_classes: int | None = None,
     *,
     weights: Optional[Float[ArrayLike, " N"]] = None,
     config: TrainConfig = TrainConfig(),
@@ -203,12 +208,18 @@ def fit(
     - `key`: PRNG key of the initial weights.
     - `x`: ``(N, F)`` feature differences δ [feature units] (:func:`feature_differences`).
     - `y`: ``(N,)`` class indices in [0, K).
-    - `n_classes`: K (static).
+    - `n_classes`: K (static; default: one per entry of `CLASSES`).
     - `weights`: ``(N,)`` non-negative row weights (0 leaves a row out); default ones.
     - `config`: :class:`TrainConfig` (static).
 
     **Returns:** the trained classifier and its :class:`EvidenceHistory`.
     """
+    # resolved before the jit: the class count is a static argument of the compiled fit
+    return _fit(key, x, y, len(CLASSES) if n_classes is None else n_classes, weights=weights, config=config)
+
+
+@eqx.filter_jit
+def _fit(key, x, y, n_classes: int, *, weights, config: TrainConfig):
     x = jnp.asarray(x)
     y = jnp.asarray(y).astype(jnp.int32)
     if x.ndim != 2 or y.shape != x.shape[:1]:
@@ -267,7 +278,7 @@ def leave_one_group_out(
     x: Float[ArrayLike, "N F"],
     y: Int[ArrayLike, " N"],
     groups: Int[ArrayLike, " N"],
-    n_classes: int = len(CLASSES),
+    n_classes: int | None = None,
     *,
     config: TrainConfig = TrainConfig(),
 ) -> LOGOResult:
@@ -276,10 +287,12 @@ def leave_one_group_out(
     One fit per group, vmapped (the held-out group gets weight 0), each from its own key.
 
     **Arguments:** `key`; `x` ``(N, F)`` differences; `y` ``(N,)`` classes; `groups` ``(N,)`` integer
-    group ids (host values: the folds are static); `n_classes` K; `config`.
+    group ids (host values: the folds are static); `n_classes` K (default: one per entry of
+    `CLASSES`); `config`.
 
     **Returns:** :class:`LOGOResult`.
     """
+    n_classes = len(CLASSES) if n_classes is None else n_classes
     x = jnp.asarray(x)
     y = jnp.asarray(y).astype(jnp.int32)
     g_host = np.asarray(groups)

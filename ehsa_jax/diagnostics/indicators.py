@@ -44,7 +44,7 @@ from typing import Sequence
 import numpy as np
 
 from .. import io
-from ..faults.config import MODES
+from ..faults.base import PCT_VARS
 from .selection import check_measurable
 
 CANDIDATES: tuple[str, ...] = (
@@ -69,7 +69,7 @@ sets F changes from check to check (module doc, "Load correction")."""
 class Truth:
     """What the simulation knows and the PHM system does not (scoring and analysis only).
 
-    ``size_pct`` ``(N, 4)`` fault sizes in % of critical (`ehsa_jax.faults.MODES` order);
+    ``size_pct`` ``(N, n_modes)`` fault sizes in % of critical (`ehsa_jax.faults.MODES` order);
     ``t_fluid_k`` ``(N,)`` fluid temperature [K]; ``rul_fh`` ``(N,)`` true RUL [FH] and
     ``censored`` ``(N,)`` (RUL a lower bound); ``mode`` the mode the actuator carries (index in
     ``MODES``, −1 none); ``t_onset_fh`` first point with a fault, ``t_eol_fh`` end of life
@@ -139,7 +139,7 @@ def actuator_series(ds: io.Dataset, names: Sequence[str] = CANDIDATES, *, source
     a = _block(ds, "A", ("unit", "actuator", "flight", "source", "window", "active", "censored"))
     x = _block(ds, "X_s", names)
     cov = np.stack([_block(ds, "W", ("t_amb_k",))[:, 0], _block(ds, "A", ("time_s",))[:, 0]], axis=-1)
-    pct = _block(ds, "T", tuple(f"{n}_pct" for n in _PCT_NAMES))
+    pct = _block(ds, "T", tuple(PCT_VARS))
     t_fluid = _block(ds, "W", ("t_fluid_k",))[:, 0]
     rul = np.concatenate([ds.dev.Y, ds.test.Y])[:, 0]
     hours = _hours_before(ds)
@@ -219,11 +219,6 @@ def fill_from_healthy(faulty: ActuatorSeries, healthy: ActuatorSeries, free_flig
     return dataclasses.replace(faulty, t_fh=t_fh, air_h=cat(healthy.air_h[take], faulty.air_h),
                                flight=cat(healthy.flight[take], faulty.flight), x=cat(healthy.x[take], faulty.x),
                                cov=cat(healthy.cov[take], faulty.cov), truth=truth)
-
-
-_PCT_NAMES = ("crack", "demag", "jet_offset", "backlash")
-if len(_PCT_NAMES) != len(MODES):  # pragma: no cover - guards the column naming of ehsa_jax.fleet.dataset
-    raise RuntimeError("fault-size columns out of step with ehsa_jax.faults.MODES")
 
 
 def _design(cov: np.ndarray, centre: np.ndarray, scale: np.ndarray) -> np.ndarray:

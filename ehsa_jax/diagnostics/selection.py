@@ -58,6 +58,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from .. import features as _F
 from .. import io as _io
 from ..faults import onboard as _OB
+from ..faults.base import PCT_VARS
 
 DEFAULT_WEIGHTS: dict[str, float] = {"monotonicity": 1.0, "prognosability": 1.0, "trendability": 1.0}
 """Weights of the fitness: the three Coble & Hines metrics, equal."""
@@ -427,7 +428,7 @@ and lane logic. Everything else is refused (`UNMEASURABLE` says why for the know
 UNMEASURABLE: dict[str, str] = {
     **{n: "X_v: a model-only signal, no sensor on the actuator" for n in _F.VIRTUAL_FEATURES},
     **{n: "T: the true fault size" for n in _io.T_VARS},
-    **{f"{v[:-2] if v.endswith('_m') else v}_pct": "T: the true fault size in % of critical" for v in _io.T_VARS},
+    **{n: "T: the true fault size in % of critical" for n in PCT_VARS},
     "rul_fh": "Y: the true remaining useful life",
     "hs": "A: health state from the true fault sizes", "health": "A: health from the true fault sizes",
     "censored": "A: known only once the life is over",

@@ -57,6 +57,7 @@ import numpy as np
 from .. import features as F
 from .. import io
 from ..faults import onboard as _onboard
+from ..faults.base import PCT_VARS
 from ..faults import usage as _usage
 from .config import CampaignConfig
 
@@ -70,8 +71,9 @@ _PER_ACTUATOR = ("acc_active_hours", "acc_bearing_work_nm")
 
 
 def pct_vars() -> tuple[str, ...]:
-    """Names of the size-in-%-of-critical columns of ``T``: ``<mode>_pct`` per `ehsa_jax.io.T_VARS`."""
-    return tuple(f"{v[:-2] if v.endswith('_m') else v}_pct" for v in io.T_VARS)
+    """Names of the size-in-%-of-critical columns of ``T``: each registered mode's
+    ``<pct_name>_pct`` (`ehsa_jax.faults.base.PCT_VARS`), in the order of `ehsa_jax.io.T_VARS`."""
+    return tuple(PCT_VARS)
 
 
 def flight_class(air_time_h) -> np.ndarray:

@@ -47,7 +47,8 @@ import jax
 import numpy as np
 
 from ..diagnostics import indicators as IND
-from ..faults.models import CLASSES
+from ..faults import registry
+from ..faults.config import MODES
 from .classifiers import HEALTHY, class_weights, classification_rows
 from .forecast import RULForecast
 from .lives import Trajectory, UnitStream
@@ -114,7 +115,7 @@ class PHMSystem:
 
     def mode_index(self, mode: str) -> int:
         """The index of ``mode`` in the truth's size columns (`ehsa_jax.faults.MODES`)."""
-        return list(CLASSES).index(mode)
+        return MODES.index(mode)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -282,11 +283,11 @@ def _life(u: Unit, indicator: str, sign: float, det_flags: np.ndarray, system: P
     return Trajectory(unit=s.unit, t_fh=t.astype(float), y=sign * y.astype(float),
                       t_detect_fh=float(s.t_fh[k]) if k >= 0 else float("nan"), t_eol_fh=float(s.truth.t_eol_fh),
                       t_onset_fh=float(s.truth.t_onset_fh), size_pct=size,
-                      fail_size_pct=100.0 * CLASSES[CLASSES_NAME[s.truth.mode]].failure_fraction, flight=flight,
+                      fail_size_pct=100.0 * registry.mode(CLASSES_NAME[s.truth.mode]).failure_fraction, flight=flight,
                       flights=u.log)
 
 
-CLASSES_NAME = tuple(CLASSES)
+CLASSES_NAME = MODES  # the registered modes, in order (live)
 
 
 def _stream(u: Unit, indicator: str, sign: float, alarm: int, system: PHMSystem) -> UnitStream:

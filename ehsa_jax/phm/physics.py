@@ -47,7 +47,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import PRNGKeyArray
 
-from ..faults.config import MODES, default_constants
+from ..faults import registry
+from ..faults.config import default_constants
 from ..prognosis.noise import default_float
 from ..prognosis.resampling import systematic
 from .forecast import RULForecast
@@ -155,8 +156,9 @@ class PhysicsPrognoser(AbstractPrognoser):
     settings_key: ClassVar[str] = "physics"
 
     def __check_init__(self):
-        if self.mode not in MODES:
-            raise ValueError(f"PhysicsPrognoser: mode must be one of {MODES}, got {self.mode!r}")
+        covered = tuple(m.name for m in registry.modes() if m.law_constants is not None)
+        if self.mode not in covered:
+            raise ValueError(f"PhysicsPrognoser: mode must be one of {covered}, got {self.mode!r}")
 
     @classmethod
     def from_settings(cls, mode: str, settings: dict, constants: Mapping[str, float] | None = None) -> "PhysicsPrognoser":

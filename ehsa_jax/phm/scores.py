@@ -43,7 +43,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from ..faults.models import CLASSES
+from ..faults.config import MODES
 from .classifiers import HEALTHY
 from .forecast import MetricConfig, UNIT_METRICS, score_forecast
 
@@ -57,7 +57,7 @@ onset (the healthy campaign's flights again: reported apart, not in the total)."
 N_BOOT = 2000
 """Bootstrap resamples of an interval."""
 
-_MODES = tuple(CLASSES)
+_MODES = MODES  # the registered modes, in order (live)
 
 
 def poisson_upper(events: int, exposure: float, level: float = 0.95) -> float:

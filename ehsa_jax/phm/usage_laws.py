@@ -27,33 +27,29 @@ jet pipe), the unit's critical size:
 - rod-end wear: $r_f = 100\, W_f / B_c$ with $W_f$ the on-board bearing work [N m]; θ = 2 k_s /
   (D_b W_b) [1/N].
 
-`rate_table` builds a unit's tables from its `ehsa_jax.phm.lives.FlightLog`; `RateTable`
-evaluates them (`ehsa_jax.phm.physics`' particles call it in JAX).
+`rate_table` builds a unit's tables from its `ehsa_jax.phm.lives.FlightLog` with the hooks each mode
+gives in its `ehsa_jax.faults.registry.FaultMode` (``law_constants``, ``rate_table``: in the mode's
+module); `RateTable` evaluates them (`ehsa_jax.phm.physics`' particles call it in JAX).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Mapping, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
 from ..diagnostics.selection import check_measurable
-from ..faults import crack as CR
-from ..faults import usage as U
-from ..faults.models import CLASSES
+from ..faults import onboard as OB
+from ..faults import registry
 from .lives import FlightLog
 
 __all__ = ["MEASURE_OF", "SIZE_GRID_PCT", "RateTable", "rate_table", "law_constants"]
 
-MEASURE_OF: dict[str, tuple[str, ...]] = {
-    "crack": ("ob_spring_cycles", "ob_spring_range_sum_a"),
-    "demagnetization": ("ob_magnet_excess_ks",),
-    "jet_pipe": ("ob_gust_excess_n",),
-    "backlash": ("ob_bearing_work_nm",),
-}
-"""The on-board usage columns each mode's rate reads (`ehsa_jax.faults.onboard.NAMES`)."""
+MEASURE_OF: Mapping[str, tuple[str, ...]] = registry.Table(lambda m: OB.NAMES[m.measure],
+                                                           lambda m: m.measure is not None)
+"""The on-board usage columns each mode's rate reads: those of its law's measure group
+(`ehsa_jax.faults.onboard.NAMES`; live)."""
 
 SIZE_GRID_PCT: tuple[float, ...] = tuple(float(v) for v in np.geomspace(0.1, 200.0, 32))
 """Sizes [% of critical] at which a size-dependent rate (the crack's) is tabulated."""
@@ -80,53 +76,43 @@ class RateTable(NamedTuple):
         return lo + w * (hi - lo)
 
 
+def _covered(mode: str) -> registry.FaultMode:
+    """The registered ``mode``, which must give the hooks of the physics-informed prognoser."""
+    try:
+        m = registry.mode(mode)
+    except KeyError as err:
+        raise ValueError(f"law_constants: {err.args[0]}") from None
+    if m.law_constants is None:
+        covered = [x.name for x in registry.modes() if x.law_constants is not None]
+        raise ValueError(f"the fault mode {mode!r} gives no usage law (FaultMode.law_constants, rate_table); "
+                         f"covered: {', '.join(covered)}")
+    return m
+
+
 def law_constants(mode: str, constants: Mapping[str, float]) -> dict:
     """The fleet's known constants of a mode's law from its ``[faults.<mode>]`` constants: the
-    critical size where it is one number, the exponent, thresholds."""
-    c = dict(constants)
-    if mode == "crack":
-        a_c = CR.critical_depth(CR.BLADE.moment_per_amp * c["current_limit_a"], c["flow_stress_pa"])
-        return dict(critical=float(a_c), fraction=CLASSES[mode].failure_fraction, paris_m=float(c["paris_m"]),
-                    dk_th_mpa=float(c["dk_th_mpa"]))
-    if mode == "demagnetization":
-        return dict(critical=float(c["critical"]), fraction=CLASSES[mode].failure_fraction, t0_k=float(c["t0_k"]))
-    if mode == "jet_pipe":
-        return dict(fraction=CLASSES[mode].failure_fraction, threshold_n=float(c["threshold_n"]))
-    if mode == "backlash":
-        return dict(critical=float(c["limit_m"]), fraction=CLASSES[mode].failure_fraction)
-    raise ValueError(f"law_constants: unknown mode {mode!r}; allowed: {', '.join(CLASSES)}")
+    critical size where it is one number, the failure fraction, the exponent, thresholds
+    (the mode's `ehsa_jax.faults.registry.FaultMode.law_constants`).
+
+    **Raises:** ``ValueError`` for a mode not registered or without a usage law.
+    """
+    return _covered(mode).law_constants(constants)
 
 
 def rate_table(mode: str, log: FlightLog, constants: Mapping[str, float]) -> RateTable:
-    """The rate tables of every flight of ``log`` (module doc) from its on-board usage.
+    """The rate tables of every flight of ``log`` (module doc) from its on-board usage (the mode's
+    `ehsa_jax.faults.registry.FaultMode.rate_table`, at `SIZE_GRID_PCT` where it depends on the size).
 
-    **Raises:** ``ValueError`` when the log lacks the mode's usage columns, or names a column the
-    aircraft cannot measure (`ehsa_jax.diagnostics.selection.check_measurable`).
+    **Raises:** ``ValueError`` when the log lacks the mode's usage columns, names a column the
+    aircraft cannot measure (`ehsa_jax.diagnostics.selection.check_measurable`), or the mode has
+    no usage law.
     """
-    need = MEASURE_OF[mode]
+    m = _covered(mode)
+    need = MEASURE_OF.get(mode, ())
     check_measurable(list(log.usage))
     missing = [n for n in need if n not in log.usage]
     if missing:
         raise ValueError(f"rate_table: the flight log has no on-board usage {missing} (a {mode} campaign records it)")
-    k = law_constants(mode, constants)
-    one = np.ones(1)
-    if mode == "crack":
-        counts = np.asarray(log.usage["ob_spring_cycles"], float)
-        sums = np.asarray(log.usage["ob_spring_range_sum_a"], float)
-        dm = np.where(counts > 0, sums / np.where(counts > 0, counts, 1.0), 0.0) * CR.BLADE.moment_per_amp  # (F, B)
-        grid = np.asarray(SIZE_GRID_PCT)
-        a = grid * k["critical"] / 100.0
-        dk = np.asarray(CR.stress_intensity_mpa(jnp.asarray(a)[None, :, None], jnp.asarray(dm)[:, None, :]))  # (F, G, B)
-        rate = np.sum(np.where(dk >= k["dk_th_mpa"], counts[:, None, :] * dk ** k["paris_m"], 0.0), axis=-1)
-        return RateTable(grid, 100.0 / k["critical"] * rate)
-    if mode == "demagnetization":
-        ex = np.asarray(log.usage["ob_magnet_excess_ks"], float)
-        e = np.array([np.interp(k["t0_k"], np.asarray(U.MAGNET_T0_GRID_K), row) for row in ex])
-        return RateTable(one, (100.0 / k["critical"] * e)[:, None])
-    if mode == "jet_pipe":
-        ex = np.asarray(log.usage["ob_gust_excess_n"], float)
-        lg = np.log(np.asarray(U.GUST_THRESHOLD_GRID_N))
-        e = np.array([np.interp(math.log(k["threshold_n"]), lg, row) for row in ex])
-        return RateTable(one, (100.0 * e)[:, None])
-    w = np.asarray(log.usage["ob_bearing_work_nm"], float)
-    return RateTable(one, (100.0 * w / k["critical"])[:, None])
+    k = m.law_constants(constants)
+    grid, table = m.rate_table({n: log.usage[n] for n in need}, k, SIZE_GRID_PCT)
+    return RateTable(np.asarray(grid), np.asarray(table))
