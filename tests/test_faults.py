@@ -516,7 +516,7 @@ def test_more_usage_grows_each_fault_more(flight, measures):
 
 def test_t_vars_come_from_fault_state():
     assert io.T_VARS is FLT.T_VARS
-    assert FLT.T_VARS == tuple(f.name for f in dataclasses.fields(FLT.FaultState))
+    assert FLT.T_VARS == FLT.FaultState.zeros((2,), jnp.float32).names == ("crack_m", "demag", "jet_offset_m", "backlash_m")
 
 
 def test_grow_onset_and_status():

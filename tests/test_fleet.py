@@ -34,6 +34,7 @@ from ehsa_jax import paths as PP
 from ehsa_jax import fleet, io
 from ehsa_jax.config import ConfigError, load_toml
 from ehsa_jax.faults import config as FC
+from ehsa_jax.faults import crack as CRACK
 from ehsa_jax.fleet import campaign as CMP
 from ehsa_jax.fleet import dataset as DS
 
@@ -191,9 +192,9 @@ def test_apply_faults_maps_fault_state_to_parameters(quick):
     tada = np.sqrt(2 / (np.pi * s) * np.tan(t)) * (0.923 + 0.199 * (1 - np.sin(t)) ** 4) / np.cos(t)
     ratio = 1.0 / (1.0 + 18 * np.pi * h / length * np.trapezoid(tada**2 * s, s))
     np.testing.assert_allclose(ap.first_stage.k_w, np.asarray(a0.first_stage.k_w) * [ratio, 1.0], rtol=1e-5)
-    np.testing.assert_allclose(1.0 - ratio, float(fleet.crack_stiffness_loss(jnp.asarray(1e-4))), rtol=1e-5)
+    np.testing.assert_allclose(1.0 - ratio, 1.0 - float(CRACK.stiffness_ratio(jnp.asarray(1e-4))), rtol=1e-5)
     # docs/model.md §3.1 table: −1.3 % at α = 0.16 (the failure size), −15 % at α = 0.5
-    np.testing.assert_allclose(fleet.crack_stiffness_loss(jnp.asarray([0.16 * h, 0.5 * h])), [0.013, 0.15], rtol=0.05)
+    np.testing.assert_allclose(1.0 - CRACK.stiffness_ratio(jnp.asarray([0.16 * h, 0.5 * h])), [0.013, 0.15], rtol=0.05)
     healthy = fleet.apply_faults(nominal, fleet.FaultState(*(jnp.zeros((2,), cfg.jnp_dtype),) * 4))
     assert all(bool(jnp.array_equal(u, v)) for u, v in zip(jax.tree.leaves(healthy), jax.tree.leaves(nominal)))
 

@@ -57,8 +57,6 @@ from .state import FaultState as FaultState
 from .state import FleetState as FleetState
 from .state import UsageState as UsageState
 from .state import apply_faults as apply_faults
-from .state import crack_stiffness_loss as crack_stiffness_loss
-from .state import grow_faults as grow_faults
 from .state import init_state as init_state
 from .state import initial as initial
 from .full_flight import full_flight_moments as full_flight_moments

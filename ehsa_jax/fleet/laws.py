@@ -24,7 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import distributed as DIST
-from .. import io
 from ..config import ConfigError
 from ..params import PairParams
 from .config import CampaignConfig, FaultCampaign
@@ -40,7 +39,7 @@ class FaultLaws:
 
     - ``grow(models, faults, usage, flight_usage, flight_index) -> FaultState`` for one aircraft,
       after its flight (``usage`` accumulated with this flight, ``flight_usage`` this flight's).
-    - ``status(models, faults) -> dict(size_pct (2, 4) [% of critical], failed (2, 4) bool,
+    - ``status(models, faults) -> dict(size_pct (2, n_T) [% of critical], failed (2, n_T) bool,
       health (2,) int32: 0 healthy, 1 degrading, 2 failed)``.
     - ``apply(params, faults) -> PairParams`` for one pair.
     - ``healthy_models(n_aircraft, dtype)`` and ``sample_models(key, spec, n_aircraft, dtype, fleet)``
@@ -64,10 +63,10 @@ def _healthy_grow(models, faults, usage, flight_usage, flight_index):
 
 
 def _healthy_status(models, faults):
-    """No fault model: every actuator healthy, sizes 0 % of critical."""
+    """No fault model: every actuator healthy, sizes 0 % of critical (one column per field of ``faults``)."""
     del models
-    z = jnp.zeros(faults.crack_m.shape + (len(io.T_VARS),), faults.crack_m.dtype)
-    return dict(size_pct=z, failed=jnp.zeros(z.shape, bool), health=jnp.zeros(faults.crack_m.shape, jnp.int32))
+    z = fault_array(jax.tree.map(jnp.zeros_like, faults))
+    return dict(size_pct=z, failed=jnp.zeros(z.shape, bool), health=jnp.zeros(z.shape[:-1], jnp.int32))
 
 
 def _no_models(n_aircraft, dtype):
@@ -93,13 +92,13 @@ def fault_laws() -> FaultLaws:
 
 
 def fault_array(faults) -> jax.Array:
-    """A `FaultState` stacked along a last axis in the order of `ehsa_jax.io.T_VARS`."""
-    return jnp.stack([getattr(faults, name) for name in io.T_VARS], axis=-1)
+    """A `FaultState` stacked along a last axis in the order of its fields (`ehsa_jax.io.T_VARS`)."""
+    return jnp.stack([getattr(faults, name) for name in faults.names], axis=-1)
 
 
 def fault_state(like, array) -> Any:
-    """The inverse of `fault_array`: a fault state of ``like``'s class from ``array`` ``(..., n_T)``."""
-    return type(like)(**{name: array[..., j] for j, name in enumerate(io.T_VARS)})
+    """The inverse of `fault_array`: a fault state with ``like``'s fields from ``array`` ``(..., n_T)``."""
+    return jax.tree.unflatten(jax.tree.structure(like), [array[..., j] for j in range(len(like.names))])
 
 
 def fault_models(cfg: CampaignConfig, campaign: FaultCampaign, laws: FaultLaws, nominal: PairParams | None = None):

@@ -1,4 +1,4 @@
-"""Campaign state carried from flight to flight, the fault-growth hook and the fault → parameter map.
+"""Campaign state carried from flight to flight, and the fault → parameter map.
 
 `FleetState` is what `lax.scan` over flights carries (and what a checkpoint stores): the PRNG key
 of every aircraft, the index of the next flight, each actuator's fault state (`FaultState`) and the
@@ -10,16 +10,12 @@ The fault models live in `ehsa_jax.faults`; what is here is the wiring they plug
   flight-level counts of the usage summary plus the measures the fault laws need, from the usage
   track (`ehsa_jax.faults.usage.flight_measures`: rainflow cycles of the spring moment, magnet
   thermal excess, gust excess, bearing work); every entry of `UsageState` is a sum over flights.
-- `grow_faults(faults, usage, flight_usage)`: the growth hook of the healthy campaign (identity).
 - `apply_faults(params, faults)`: the fault state → parameters of the next flight
-  (`ehsa_jax.faults.apply_faults`): k_w(a) of the cracked feedback spring
-  (`crack_stiffness_loss`), D added to ``torque_motor.demag``, the jet-pipe offset to
-  ``first_stage.x_j0``, the rod-end free play to ``mechanics.backlash``.
+  (`ehsa_jax.faults.apply_faults`: each registered mode's effect).
+The growth of the faults is the fault laws' (`ehsa_jax.fleet.laws.FaultLaws.grow`).
 """
 
 from __future__ import annotations
-
-from typing import Callable
 
 import equinox as eqx
 import jax
@@ -27,7 +23,6 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .. import params as P
-from ..faults import crack as _crack
 from ..faults import models as _models
 from ..faults import usage as _usage
 from ..faults.base import FaultState as FaultState
@@ -87,9 +82,8 @@ class FleetState(eqx.Module):
 
 
 def healthy_faults(n_aircraft: int, dtype) -> FaultState:
-    """The initial fault state of a healthy fleet: every fault zero, ``(A, 2)``."""
-    z = jnp.zeros((n_aircraft, 2), dtype)
-    return FaultState(z, z, z, z)
+    """The initial fault state of a healthy fleet: every registered mode's size zero, ``(A, 2)``."""
+    return FaultState.zeros((n_aircraft, 2), dtype)
 
 
 def zero_usage(n_aircraft: int, dtype) -> UsageState:
@@ -150,31 +144,8 @@ def accumulate(usage: UsageState, inc: dict[str, Array]) -> UsageState:
     return UsageState(**{k: getattr(usage, k) + inc[k] for k in UsageState.__dataclass_fields__})
 
 
-GrowFn = Callable[[FaultState, UsageState, dict], FaultState]
-
-
-def grow_faults(faults: FaultState, usage: UsageState, flight_usage: dict) -> FaultState:
-    r"""**Fault-growth hook** of the healthy campaign: no fault grows (identity).
-
-    Called after every flight, for one aircraft, with its fault state ``(2,)``, its accumulated
-    `UsageState` (this flight included) and this flight's usage (`flight_usage`). A fault model
-    replaces it by a function of the same signature, e.g. Paris crack growth per load cycle
-    da/dN = C ΔK^m driven by ``flight_usage["load_cycles"]``.
-    """
-    del usage, flight_usage
-    return faults
-
-
-def crack_stiffness_loss(crack_m):
-    r"""Relative loss of feedback-spring stiffness 1 − k_w(a)/k_w(0) for a crack of depth
-    ``crack_m`` [-] (`ehsa_jax.faults.crack.stiffness_ratio`: compliance of the cracked blade)."""
-    return 1.0 - _crack.stiffness_ratio(crack_m)
-
-
 def apply_faults(params: P.PairParams, faults: FaultState) -> P.PairParams:
-    r"""The parameters of a pair with fault state ``faults`` ``(2,)`` (`ehsa_jax.faults.apply_faults`).
-
-    D ← D_nom + demag;  x_j0 ← x_j0,nom + jet_offset;  B ← B_nom + backlash;
-    k_w ← k_w,nom (1 − `crack_stiffness_loss`(crack)).
-    """
+    r"""The parameters of a pair with fault state ``faults`` ``(2,)`` (`ehsa_jax.faults.apply_faults`:
+    each registered mode's effect, e.g. k_w ← k_w,nom k_w(a)/k_w(0) of the cracked spring,
+    D ← D_nom + demag, x_j0 ← x_j0,nom + jet_offset, B ← B_nom + backlash)."""
     return _models.apply_faults(params, faults)
