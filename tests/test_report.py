@@ -136,9 +136,12 @@ def test_run_on_the_quick_config_writes_a_complete_report(tmp_path):
             assert k in c, (mode, k)
         assert c["n_units"] == 3
         for name in ("paper", "physics"):  # both prognosers, on the same detections
-            assert c["prognosis"][name]["n_units"] == 3, (mode, name)
-            for k in ("ra_mean", "cra", "coverage_50", "coverage_90", "crps_fh"):
-                assert k in c["prognosis"][name], (mode, name, k)
+            q = c["prognosis"][name]
+            assert q["n_units"] == 3 and q["n_scored"] + len(q["not_scored"]) == 3, (mode, name)
+            for k in ("ra_mean", "cra", "coverage_50", "coverage_90", "crps_fh") if q["n_scored"] else ():
+                assert q[k]["n_units"] == q["n_scored"], (mode, name, k)
+    for name in ("paper", "physics"):  # the small study diagnoses most carriers: both prognosers score them
+        assert sum(c["prognosis"][name]["n_scored"] for c in data["table"]["cases"].values()) >= 6, name
     assert len(data["folds"]) == 6 and data["evaluation"] == "loao"
     fa = data["table"]["false_alarms"]
     assert set(fa["groups"]) == {"healthy_fleet", "siblings", "before_onset"}
