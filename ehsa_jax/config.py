@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import params as P
+from .errors import ConfigError as ConfigError
+from .io import read_text
 from .model import gains
 from .model import torque_motor as tmo
 
@@ -44,10 +46,6 @@ def _config_dir() -> Path:
 
 CONFIG_DIR = _config_dir()
 NOMINAL = CONFIG_DIR / "nominal.toml"
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown, of the wrong type or out of range."""
 
 
 def _check_value(where: str, value: Any, spec: dict[str, Any]):
@@ -198,8 +196,6 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     truncated copy; a file that means to be empty holds a comment) or invalid TOML
     (`ehsa_jax.io.read_text`).
     """
-    from .io import read_text
-
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"config file not found: {path}")

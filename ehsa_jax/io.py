@@ -33,7 +33,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .config import ConfigError
+from .errors import ConfigError
 
 W_VARS: tuple[str, ...] = (
     "alt_m", "mach", "qbar_pa", "tas_m_s", "k_load_n_m", "f_dist_n", "t_fluid_k", "t_amb_k",

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Mapping
 
-from ..config import ConfigError
+from ..errors import ConfigError
 from . import registry
 from .registry import CRITICAL_SOURCES as CRITICAL_SOURCES
 

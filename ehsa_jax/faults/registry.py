@@ -30,6 +30,8 @@ from collections.abc import Mapping, Sequence
 from collections.abc import Set as AbstractSet
 from typing import Any, Callable
 
+from .law import AbstractFault
+
 BUILTIN: tuple[str, ...] = ("crack", "demagnetization", "jet_pipe", "backlash")
 """The built-in modes, in their order (each from ``ehsa_jax.faults.<name>.MODE``)."""
 
@@ -138,7 +140,6 @@ def mode(name: str) -> FaultMode:
 
 def _check(m: FaultMode) -> None:
     """``ValueError`` naming the field of ``m`` that is wrong, or that clashes with a registered mode."""
-    from .base import AbstractFault
     from .usage import MEASURES
 
     if not isinstance(m, FaultMode):

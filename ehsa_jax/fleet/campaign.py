@@ -64,7 +64,7 @@ import numpy as np
 
 from .. import distributed as DIST
 from .. import io
-from ..config import ConfigError
+from ..errors import ConfigError
 from ..params import PairParams
 from .checkpoint import concat, payload, read_meta, restore, write_meta, zeros_like_results
 from .chunk import chunk_function

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import distributed as DIST
-from ..config import ConfigError
+from ..errors import ConfigError
 from ..params import PairParams
 from .config import CampaignConfig, FaultCampaign
 from .state import apply_faults, initial

@@ -56,7 +56,7 @@ import jax
 import numpy as np
 
 from .. import distributed as DIST
-from ..config import ConfigError
+from ..errors import ConfigError
 from .config import FaultCampaign
 from .laws import FaultLaws, onset_flights
 

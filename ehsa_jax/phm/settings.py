@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from ..config import ConfigError
+from ..errors import ConfigError
 from ..diagnostics import classifier as CL
 from ..diagnostics import detection as DET
 from ..diagnostics.indicators import CANDIDATES
