@@ -1,5 +1,5 @@
 """The fault-mode registry (ehsa_jax.faults.registry): every list of modes derived from it, and a
-toy fifth mode registered from outside the package, flown through a small campaign end to end."""
+toy seventh mode registered from outside the package, flown through a small campaign end to end."""
 
 from __future__ import annotations
 
@@ -24,7 +24,8 @@ from ehsa_jax.phm.physics import PhysicsPrognoser
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "tests" / "data" / "small_campaign.toml"
-BUILTIN = ("crack", "demagnetization", "jet_pipe", "backlash")
+BUILTIN = ("crack", "demagnetization", "jet_pipe", "backlash", "spool_wear", "seal_leakage")
+N = len(BUILTIN)
 
 
 class SpoolFriction(FLT.AbstractFault):
@@ -76,18 +77,23 @@ def toy():
 
 def test_builtin_lists_come_from_the_registry_in_order():
     assert R.names() == FC.MODES == BUILTIN and tuple(FLT.models.CLASSES) == BUILTIN
-    assert io.T_VARS == ("crack_m", "demag", "jet_offset_m", "backlash_m")
-    assert DS.pct_vars() == ("crack_pct", "demag_pct", "jet_offset_pct", "backlash_pct")
+    assert io.T_VARS == ("crack_m", "demag", "jet_offset_m", "backlash_m", "edge_radius_m", "seal_wear_m")
+    assert DS.pct_vars() == ("crack_pct", "demag_pct", "jet_offset_pct", "backlash_pct", "edge_radius_pct",
+                             "seal_wear_pct")
     assert CL.CLASSES == BUILTIN and tuple(FC.MODE_DEFAULTS) == BUILTIN
-    assert dict(FC.DEFAULT_CRITICAL_SOURCE) == {"jet_pipe": "unit", "demagnetization": "constant"}
-    assert FC.UNIT_CRITICAL_MODES == {"jet_pipe", "demagnetization"}
-    assert set(report.TARGETS) == set(BUILTIN) and "ph_fh" not in report.TARGETS["jet_pipe"]
+    assert dict(FC.DEFAULT_CRITICAL_SOURCE) == {"jet_pipe": "unit", "demagnetization": "constant",
+                                                "spool_wear": "unit", "seal_leakage": "constant"}
+    assert FC.UNIT_CRITICAL_MODES == {"jet_pipe", "demagnetization", "spool_wear", "seal_leakage"}
+    # the paper's figures: its four cases (it does not model the spool and seal wear)
+    assert set(report.TARGETS) == set(BUILTIN[:4]) and "ph_fh" not in report.TARGETS["jet_pipe"]
     assert report.TARGETS["crack"] == dict(detection_size_pct=15.3, ra_mean=0.88, cra=0.845, ph_fh=44.0)
     assert set(report.EVENT_DRIVEN) == {"jet_pipe"}
     assert dict(UL.MEASURE_OF) == {"crack": ("ob_spring_cycles", "ob_spring_range_sum_a"),
                                    "demagnetization": ("ob_magnet_excess_ks",), "jet_pipe": ("ob_gust_excess_n",),
-                                   "backlash": ("ob_bearing_work_nm",)}
-    assert [FLT.mode(m).failure_fraction for m in BUILTIN] == [0.3, 0.8, 1.0, 1.0]
+                                   "backlash": ("ob_bearing_work_nm",),
+                                   "spool_wear": ("ob_valve_volume_m3", "ob_valve_on_s"),
+                                   "seal_leakage": ("ob_bearing_work_nm",)}
+    assert [FLT.mode(m).failure_fraction for m in BUILTIN] == [0.3, 0.8, 1.0, 1.0, 1.0, 1.0]
 
 
 def test_register_mode_refuses_what_it_cannot_hold():
@@ -123,18 +129,18 @@ def test_a_registered_mode_is_in_every_derived_list(toy):
         FC.parse_faults({"spool_friction": {"aircraft": [1], "rate_n_per_h": 500.0}})
     with pytest.raises(ConfigError, match="critical_source: unknown key"):
         FC.parse_faults({"spool_friction": {"aircraft": [1], "critical_source": "unit"}})
-    # state, models, status and effect carry it as a fifth mode
+    # state, models, status and effect carry it as a seventh mode
     z = FLT.FaultState.zeros((2,), jnp.float64)
-    assert z.names[-1] == "friction_n" and z.as_array().shape == (2, 5)
+    assert z.names[-1] == "friction_n" and z.as_array().shape == (2, N + 1)
     models = jax.tree.map(lambda a: a[0], FLT.sample_fault_models(jax.random.key(0), spec, 1, jnp.float64))
-    assert models.present.shape == (2, 5) and bool(models.spool_friction.present.any())
-    st = FLT.fault_status(models, FLT.FaultState(*(jnp.zeros(2),) * 4, jnp.asarray([2.0, 1.0])))
+    assert models.present.shape == (2, N + 1) and bool(models.spool_friction.present.any())
+    st = FLT.fault_status(models, FLT.FaultState(*(jnp.zeros(2),) * N, jnp.asarray([2.0, 1.0])))
     j = int(np.flatnonzero(np.asarray(models.spool_friction.present))[0])
-    assert st["size_pct"].shape == (2, 5) and float(st["size_pct"][j, 4]) == pytest.approx(100.0 * [2.0, 1.0][j] / 2.0)
-    assert bool(st["failed"][j, 4]) == (j == 0)
+    assert st["size_pct"].shape == (2, N + 1) and float(st["size_pct"][j, N]) == pytest.approx(100.0 * [2.0, 1.0][j] / 2.0)
+    assert bool(st["failed"][j, N]) == (j == 0)
     cfg, nominal = fleet.load_campaign(SMALL)
     dt = cfg.jnp_dtype
-    p = FLT.apply_faults(nominal, FLT.FaultState(*(jnp.zeros(2, dt),) * 4, jnp.asarray([0.0, 1.5], dt)))
+    p = FLT.apply_faults(nominal, FLT.FaultState(*(jnp.zeros(2, dt),) * N, jnp.asarray([0.0, 1.5], dt)))
     np.testing.assert_allclose(p.actuators.spool.f_coulomb, np.asarray(nominal.actuators.spool.f_coulomb) + [0.0, 1.5],
                                rtol=1e-6)
     # the physics-informed prognoser says it has no usage law for the mode
@@ -165,7 +171,7 @@ def test_a_registered_mode_flies_a_campaign_to_failure(toy):
     cfg, nominal = fleet.parse_campaign(doc, SMALL.parent)
     res = fleet.run_campaign(cfg, nominal, None, progress=False, campaign="friction")
     ds = res.dataset
-    assert ds.T_var == io.T_VARS + DS.pct_vars() and ds.T_var[4] == "friction_n" and ds.T_var[-1] == "friction_pct"
+    assert ds.T_var == io.T_VARS + DS.pct_vars() and ds.T_var[N] == "friction_n" and ds.T_var[-1] == "friction_pct"
     assert ds.attrs["fault_modes"] == "spool_friction" and ds.attrs["usage_measures"] == ""
     f = ds.flights
     unit, flight = np.asarray(f["unit"]), np.asarray(f["flight"])

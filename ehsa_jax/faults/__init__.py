@@ -5,10 +5,12 @@
   hooks); every list of modes in the package is derived from the registry.
 - `FaultState`, `T_VARS`: the true fault sizes per actuator and their dataset column names;
   `AbstractFault`: the contract of a fault model (`base`).
-- The four built-in modes: `SpringCrack` (`crack`, Paris law and the cracked blade's compliance),
+- The six built-in modes: `SpringCrack` (`crack`, Paris law and the cracked blade's compliance),
   `MagnetDemagnetization` (`demagnetization`, magnet thermal state and over-temperature loss),
   `JetPipeDistortion` (`jet_pipe`, gust exceedances → offset → null bias), `RodEndWear`
-  (`backlash`, Archard wear of the rod-end bearing).
+  (`backlash`, Archard wear of the rod-end bearing), `SpoolEdgeWear` (`spool_wear`, erosion of the
+  metering edges → null leakage, pressure gain), `SealWear` (`seal_leakage`, Archard wear of the
+  piston seal → internal leakage).
 - `usage`: the usage measures of one flight the laws need (rainflow of the spring-moment cycles,
   magnet temperature, gust excess, bearing work).
 - `FaultModels`, `sample_fault_models`, `unit_criticals`, `healthy_models`, `grow`, `apply_faults`,
@@ -34,6 +36,8 @@ from .models import healthy_models as healthy_models
 from .models import sample_fault_models as sample_fault_models
 from .models import unit_criticals as unit_criticals
 from .models import usage_measures as usage_measures
+from .seal_leakage import SealWear as SealWear
+from .spool_wear import SpoolEdgeWear as SpoolEdgeWear
 from .registry import FaultMode as FaultMode
 from .registry import mode as mode
 from .registry import modes as modes

@@ -2,7 +2,8 @@
 the failure status (the interface the campaign calls, `ehsa_jax.fleet`).
 
 - `FaultModels`: the fault model of every registered mode (`ehsa_jax.faults.registry`: the
-  built-in `SpringCrack`, `MagnetDemagnetization`, `JetPipeDistortion`, `RodEndWear`) of one
+  built-in `SpringCrack`, `MagnetDemagnetization`, `JetPipeDistortion`, `RodEndWear`,
+  `SpoolEdgeWear`, `SealWear`) of one
   aircraft, every leaf ``(2,)`` per actuator (``(A, 2)`` in a fleet).
 - `sample_fault_models(key, spec, n_aircraft, dtype, fleet)`: which aircraft and actuator carry
   which mode (`ehsa_jax.faults.config.FaultSpec`), onset flights, initial sizes, growth constants
@@ -65,9 +66,10 @@ class FaultModels(Fields):
 
 
 def _mode_keys(key, n: int):
-    """``n`` keys, one per mode: the built-in modes' from one split (their draws as they always
-    were), each added mode's ``fold_in(key, index)`` (so adding a mode changes no other's draws)."""
-    nb = len(registry.BUILTIN)
+    """``n`` keys, one per mode: the first `registry.SPLIT_MODES` modes' from one split (their draws
+    as they always were), each later mode's ``fold_in(key, index)`` (so adding a mode changes no
+    other's draws)."""
+    nb = registry.SPLIT_MODES
     keys = list(jax.random.split(key, nb))
     return keys[:n] + [jax.random.fold_in(key, j) for j in range(nb, n)]
 

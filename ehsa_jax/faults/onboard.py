@@ -25,6 +25,8 @@ same measures from the measured or on-board-estimated channels (docs/model.md §
 - **bearing** (rod-end wear): the bearing work with the active actuator's load measured by ΔP (as
   for the gust) and the rod travel from the commands the ECU gives (the rod follows them; the LVDT's
   20 µm noise differenced at 10 Hz would add metres of spurious travel per flight).
+- **valve** (spool wear): the volume through the open metering edges from the commanded travel, and
+  the pressurised time, which the ECU knows: the estimates are the law's measures themselves.
 
 What each estimate costs against the truth-based measure is measured in
 tests/test_onboard.py and experiments/onboard_usage.py (docs/design.md, "On-board usage").
@@ -56,6 +58,7 @@ NAMES: dict[str, tuple[str, ...]] = {
     "magnet": ("ob_magnet_excess_ks",),
     "gust": ("ob_gust_excess_n",),
     "bearing": ("ob_bearing_work_nm",),
+    "valve": ("ob_valve_volume_m3", "ob_valve_on_s"),
 }
 """The flight-table columns of each measure group's on-board estimate (per flight, not accumulated)."""
 
@@ -65,11 +68,14 @@ SOURCES: dict[str, str] = {
     "ob_magnet_excess_ks": "magnet temperature estimated from the outside air temperature, air/ground state and coil current",
     "ob_gust_excess_n": "gust load estimated from the delta-p transducer, the air data and the position commands",
     "ob_bearing_work_nm": "load from the delta-p transducer, rod travel from the position commands",
+    "ob_valve_volume_m3": "rod travel from the position commands",
+    "ob_valve_on_s": "pressurised time from the engine-run signal",
 }
 """Where each on-board column comes from (the measurability guard of `ehsa_jax.diagnostics.selection`)."""
 
 UNITS: dict[str, str] = {"ob_spring_cycles": "-", "ob_spring_range_sum_a": "A", "ob_magnet_excess_ks": "K s",
-                         "ob_gust_excess_n": "N", "ob_bearing_work_nm": "N m"}
+                         "ob_gust_excess_n": "N", "ob_bearing_work_nm": "N m",
+                         "ob_valve_volume_m3": "m^3", "ob_valve_on_s": "s"}
 """The unit of each on-board column."""
 
 PER_AIRCRAFT: tuple[str, ...] = ("ob_gust_excess_n",)
@@ -126,7 +132,8 @@ def onboard_measures(key, flight: Flight, settings: ScenarioSettings, active, me
 
     **Returns:** dict with the `NAMES` of the groups asked for: ``ob_spring_cycles`` and
     ``ob_spring_range_sum_a`` ``(2, B)`` [-, A]; ``ob_magnet_excess_ks`` ``(2, G_T)`` [K s];
-    ``ob_gust_excess_n`` ``(G_F,)`` [N]; ``ob_bearing_work_nm`` ``(2,)`` [N m].
+    ``ob_gust_excess_n`` ``(G_F,)`` [N]; ``ob_bearing_work_nm`` ``(2,)`` [N m]; ``ob_valve_volume_m3``
+    ``(2,)`` [m³] and ``ob_valve_on_s`` ``(2,)`` [s].
     """
     unknown = set(measures) - set(U.MEASURES)
     if unknown:
@@ -163,4 +170,6 @@ def onboard_measures(key, flight: Flight, settings: ScenarioSettings, active, me
             out["ob_gust_excess_n"] = U.exceedance_excess(f_d, u.valid, U.GUST_THRESHOLD_GRID_N)
         if "bearing" in measures:
             out["ob_bearing_work_nm"] = U.bearing_work(dict(cur, f_load=jnp.where(u.valid, f_meas, 0.0)), settings, active, k)
+    if "valve" in measures:
+        out["ob_valve_volume_m3"], out["ob_valve_on_s"] = U.valve_flow(cur, u.valid, settings, active, k)
     return out

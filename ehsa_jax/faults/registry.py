@@ -1,12 +1,13 @@
 """The fault modes of the package, one `FaultMode` each: the one place that says what a mode is.
 
-A mode module (``crack``, ``demagnetization``, ``jet_pipe``, ``backlash``) ends with its
+A mode module (``crack``, ``demagnetization``, ``jet_pipe``, ``backlash``, ``spool_wear``,
+``seal_leakage``) ends with its
 ``MODE = FaultMode(...)``: its name, its law (an `ehsa_jax.faults.base.AbstractFault` subclass:
 state field, usage measure, failure fraction, growth, effect, sampling), the constants of its
 ``[faults.<mode>]`` table with their ranges and units, the dataset's size-in-% column, whether its
 critical size can be each unit's own, the paper's figures for the case, and the hooks the
 physics-informed prognoser needs (`ehsa_jax.phm.usage_laws`). Every list of modes in the package is
-derived from here, in the registry's order: the four built-in modes in that order (the order of the
+derived from here, in the registry's order: the six built-in modes in that order (the order of the
 dataset's ``T`` columns and of the classifier's classes), then the modes added by `register_mode`
 in the order they were added.
 
@@ -32,8 +33,12 @@ from typing import Any, Callable
 
 from .law import AbstractFault
 
-BUILTIN: tuple[str, ...] = ("crack", "demagnetization", "jet_pipe", "backlash")
+BUILTIN: tuple[str, ...] = ("crack", "demagnetization", "jet_pipe", "backlash", "spool_wear", "seal_leakage")
 """The built-in modes, in their order (each from ``ehsa_jax.faults.<name>.MODE``)."""
+SPLIT_MODES = 4
+"""The first modes whose random draws come from one split of a key into this many (the four the
+package started with, their draws as they always were); every later mode, built-in or added, draws
+from ``fold_in(key, index)`` (`ehsa_jax.faults.models`), so a mode added changes no other's draws."""
 
 CRITICAL_SOURCES = ("unit", "constant")
 

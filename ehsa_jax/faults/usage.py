@@ -1,4 +1,4 @@
-"""Usage measures of one flight that drive the four fault laws, from the flight's usage track.
+"""Usage measures of one flight that drive the fault laws, from the flight's usage track.
 
 All are computed from `ehsa_jax.scenario.Flight` (usage track at ``usage_rate_hz``, N samples,
 padding masked) and are sums over the flight, so that they also accumulate over flights
@@ -38,7 +38,12 @@ carries the load and the current), per aircraft where they do not (gusts).
 - **Bearing work** `bearing_work` (docs/model.md §3.4): Σ |F| R_b |Δψ| with Δψ = Δx/r_h the
   rod-end rotation from the rod travel (slow commands plus the random commands' 2|A|), F the
   actuator load F_A = k_L (x + x_o) + F_d on the active actuator and the standby damping force
-  c_d |v| on the other.
+  c_d |v| on the other. The piston-seal wear reads the same sum (docs/model.md §3.7).
+- **Valve flow** `valve_flow` (docs/model.md §3.6): the volume each servo-valve's open metering
+  edges pass, A_p Σ|Δx| on the active valve (the rod travel of the bearing work: slow commands plus
+  the random commands' 2|A|; the standby valve's ports are blocked), and the time each valve is
+  pressurised (the track's duration, engine start to stop, both valves), over which its null
+  leakage flows.
 """
 
 from __future__ import annotations
@@ -66,9 +71,10 @@ STACK = 512
 """Capacity of the rainflow stack (the residue of a flight stays far below; overflow is flagged)."""
 MAGNET_T0_GRID_K = tuple(float(t) for t in np.arange(290.0, 400.01, 2.5))
 GUST_THRESHOLD_GRID_N = tuple(float(f) for f in np.geomspace(1.0e3, 6.4e4, 25))
-MEASURES = ("spring", "magnet", "gust", "bearing")
+MEASURES = ("spring", "magnet", "gust", "bearing", "valve")
 """The measure groups of `flight_measures`: the spring-moment rainflow (crack), the magnet's thermal
-excess (demagnetization), the gust excess (jet pipe), the bearing work (rod-end wear)."""
+excess (demagnetization), the gust excess (jet pipe), the bearing work (rod-end and piston-seal
+wear), the volume through the metering edges (spool wear)."""
 
 
 @dataclass(frozen=True)
@@ -389,6 +395,17 @@ def bearing_work(cur: dict, settings: ScenarioSettings, active, k: UsageConstant
     return jnp.where(jnp.arange(2, dtype=jnp.asarray(active).dtype) == active, w_active, w_standby)
 
 
+def valve_flow(cur: dict, valid, settings: ScenarioSettings, active, k: UsageConstants = CONSTANTS):
+    r"""Volume through each valve's open metering edges, A_p (Σ|Δx_slow| + Σ 2|A|) on the active
+    valve and 0 on the standby ``(2,)`` [m³], and each valve's pressurised time, the track's
+    duration (its valid samples) ``(2,)`` [s] (module doc). **Returns:** ``(volume, on_s)``."""
+    slow = jnp.sum(jnp.abs(jnp.diff(cur["x_slow"], append=cur["x_slow"][-1:])))
+    travel = slow + jnp.sum(2.0 * jnp.abs(cur["amp_event"]))
+    on_s = jnp.sum(valid.astype(cur["x_slow"].dtype)) / settings.usage_rate_hz
+    is_active = jnp.arange(2, dtype=jnp.asarray(active).dtype) == active
+    return jnp.where(is_active, k.piston_area_m2 * travel, 0.0), jnp.full((2,), on_s)
+
+
 def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: UsageConstants = CONSTANTS,
                     measures: tuple[str, ...] = MEASURES):
     """The usage measures of one flight that the fault laws need (module doc).
@@ -403,6 +420,8 @@ def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: Usage
     - ``magnet_excess_ks`` ``(2, G_T)`` ∫⟨T_m − T0⟩ dt on `MAGNET_T0_GRID_K` [K s];
     - ``gust_excess_n`` ``(G_F,)`` Σ peak excess of +F_d over `GUST_THRESHOLD_GRID_N` [N];
     - ``bearing_work_nm`` ``(2,)`` Σ |F| R_b |Δψ| [N m];
+    - ``valve_volume_m3`` ``(2,)`` volume through each valve's open metering edges [m³];
+      ``valve_on_s`` ``(2,)`` each valve's pressurised time [s];
     - ``rainflow_overflow`` () bool (not accumulated);
     - ``magnet_temp_max_k`` ``(2,)`` [K] (per flight, not accumulated).
     """
@@ -418,7 +437,9 @@ def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: Usage
     out = dict(
         spring_cycles=jnp.zeros((2, n_b), dtype), spring_range_sum_a=jnp.zeros((2, n_b), dtype),
         magnet_excess_ks=jnp.zeros((2, n_t), dtype), gust_excess_n=jnp.zeros((n_f,), dtype),
-        bearing_work_nm=jnp.zeros((2,), dtype), rainflow_overflow=jnp.zeros((), bool),
+        bearing_work_nm=jnp.zeros((2,), dtype), valve_volume_m3=jnp.zeros((2,), dtype),
+        valve_on_s=jnp.zeros((2,), dtype),
+        rainflow_overflow=jnp.zeros((), bool),
         magnet_temp_max_k=jnp.zeros((2,), dtype),
     )
     if "spring" in measures:
@@ -438,4 +459,7 @@ def flight_measures(flight: Flight, settings: ScenarioSettings, active, k: Usage
         out.update(gust_excess_n=exceedance_excess(u.f_dist_n, u.valid, GUST_THRESHOLD_GRID_N))
     if "bearing" in measures:
         out.update(bearing_work_nm=bearing_work(cur, settings, active, k))
+    if "valve" in measures:
+        vol, on_s = valve_flow(cur, u.valid, settings, active, k)
+        out.update(valve_volume_m3=vol, valve_on_s=on_s)
     return out

@@ -67,7 +67,7 @@ FC_BOUNDS_H: tuple[float, float] = (3.0, 5.0)
 """Upper bounds of flight classes 1 (short) and 2 (medium) [h of air time]; above: 3 (long)."""
 
 
-_PER_ACTUATOR = ("acc_active_hours", "acc_bearing_work_nm")
+_PER_ACTUATOR = ("acc_active_hours", "acc_bearing_work_nm", "acc_valve_volume_m3", "acc_valve_on_s")
 
 
 def pct_vars() -> tuple[str, ...]:

@@ -49,6 +49,8 @@ class UsageState(eqx.Module):
     - ``gust_excess_n``: Σ peak excess of the gust load over the thresholds
       `ehsa_jax.faults.usage.GUST_THRESHOLD_GRID_N`, ``(A, G_F)`` [N].
     - ``bearing_work_nm``: Σ |F| R_b |Δψ| of each rod-end bearing, ``(A, 2)`` [N m].
+    - ``valve_volume_m3``: volume through each servo-valve's open metering edges, ``(A, 2)`` [m³];
+      ``valve_on_s``: time each servo-valve was pressurised, ``(A, 2)`` [s].
     """
 
     flight_hours: Float[Array, "*a"]
@@ -62,6 +64,8 @@ class UsageState(eqx.Module):
     magnet_excess_ks: Float[Array, "*a 2 gt"]
     gust_excess_n: Float[Array, "*a gf"]
     bearing_work_nm: Float[Array, "*a 2"]
+    valve_volume_m3: Float[Array, "*a 2"]
+    valve_on_s: Float[Array, "*a 2"]
 
 
 class FleetState(eqx.Module):
@@ -92,7 +96,8 @@ def zero_usage(n_aircraft: int, dtype) -> UsageState:
     z = jnp.zeros((n_aircraft,), dtype)
     return UsageState(z, z, z, z, z, jnp.zeros((n_aircraft, 2), dtype), jnp.zeros((n_aircraft, 2, n_b), dtype),
                       jnp.zeros((n_aircraft, 2, n_b), dtype), jnp.zeros((n_aircraft, 2, n_t), dtype),
-                      jnp.zeros((n_aircraft, n_f), dtype), jnp.zeros((n_aircraft, 2), dtype))
+                      jnp.zeros((n_aircraft, n_f), dtype), jnp.zeros((n_aircraft, 2), dtype),
+                      jnp.zeros((n_aircraft, 2), dtype), jnp.zeros((n_aircraft, 2), dtype))
 
 
 def init_state(key, n_aircraft: int, dtype, faults: FaultState | None = None) -> FleetState:
