@@ -1,7 +1,7 @@
 r"""Fault signatures from the model: each fault's condition indicator against its size (the paper
 §11.4–11.7, Fig. 8–9, 13–14, 16–17, 19), its noise, and the confounders that move it.
 
-    python experiments/fault_signatures.py [--out DIR] [--quick] [--keys N] [--units N]
+    python experiments/fault_signatures.py [--out DIR] [--quick] [--keys N] [--units N] [--faults a,b]
 
 For each fault mode (`ehsa_jax.faults`), on actuator 1 of the nominal pair (`ehsa_jax.config.nominal`,
 float64), the size is swept over 0…100 % of its critical size (`critical_sizes`) and the pre-flight
@@ -26,6 +26,12 @@ over the two lanes, ``lvdt_diff``), per actuator:
   in flight, over the window. A free play B can add at most B/2: the model gives about half of
   that, because the connection forces swing through zero on the slow ramp (seal stick-slip,
   ground gusts) and the rod sits anywhere inside its free play.
+- ``spool_wear``, ``seal_leakage``: the **current per load pressure**, the regression slope
+  cov(i, ΔP)/var(ΔP) of the coil current on the measured ΔP [A/Pa] (check: over the whole record,
+  and over the settle-at-null segments alone; flight: over the window): holding a load pressure
+  p_L at null takes the spool offset at which the valve's flow balances the leakage, which grows
+  with the null clearance (the pressure gain ∝ 1/c_eff) and with the piston leakage K_li.
+  Alternatives: the null bias and the mechanical gain.
 
 Noise and repeats. Every size is simulated with ``--keys`` check scenarios (ground wind and gusts,
 supply-pressure fluctuations, vibration and sensor noise drawn per key; the same keys at every
@@ -92,6 +98,8 @@ from ehsa_jax.faults import backlash as BL  # noqa: E402
 from ehsa_jax.faults import crack as CR  # noqa: E402
 from ehsa_jax.faults import demagnetization as DM  # noqa: E402
 from ehsa_jax.faults import jet_pipe as JP  # noqa: E402
+from ehsa_jax.faults import seal_leakage as SL  # noqa: E402
+from ehsa_jax.faults import spool_wear as SW  # noqa: E402
 from ehsa_jax.faults import models as FM  # noqa: E402
 from ehsa_jax.fleet.records import with_warmup  # noqa: E402
 from ehsa_jax.fleet.sampling import sample_fleet  # noqa: E402
@@ -99,12 +107,12 @@ from ehsa_jax.scenario.preflight import preflight_segments  # noqa: E402
 from ehsa_jax.simulate import simulate_batch  # noqa: E402
 from ehsa_jax.tolerances import load_tolerances  # noqa: E402
 
-FAULTS = ("crack", "demagnetization", "jet_pipe", "backlash")
+FAULTS = ("crack", "demagnetization", "jet_pipe", "backlash", "spool_wear", "seal_leakage")
 PCTS_FULL = (0.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0)
 PCTS_QUICK = (0.0, 15.0, 30.0, 80.0, 100.0)
 WARMUP_S = 0.5  # held first row before each record, not used by the features (the campaign's) [s]
 CHUNK = 32  # systems per simulate_batch call (one compiled shape)
-RECORD = ("spool_lvt", "coil_current", "lvdt_diff", "x_cmd")
+RECORD = ("spool_lvt", "coil_current", "lvdt_diff", "x_cmd", "dp")
 
 # Feature of each fault: (primary, alternatives), names of `check_features` / `flight_features`.
 FEATURES = {
@@ -112,15 +120,19 @@ FEATURES = {
     "demagnetization": ("gain_m_a", ("i_amp_a",)),
     "jet_pipe": ("null_bias_a", ()),
     "backlash": ("lvdt_diff_ramp_m", ("lvdt_diff_steps_m", "lvdt_hyst_ramp_m", "lvdt_hyst_steps_m")),
+    "spool_wear": ("i_dp_slope_a_per_pa", ("i_dp_slope_settle_a_per_pa", "null_bias_a", "gain_m_a")),
+    "seal_leakage": ("i_dp_slope_a_per_pa", ("i_dp_slope_settle_a_per_pa", "null_bias_a", "gain_m_a")),
 }
 FLIGHT_FEATURE = {"gain_m_a": "gain_m_a", "i_amp_a": "i_std_a", "null_bias_a": "i_mean_a",
                   "lvdt_hyst_ramp_m": "lvdt_hyst_m", "lvdt_hyst_steps_m": "lvdt_hyst_m",
-                  "lvdt_diff_ramp_m": "lvdt_diff_m", "lvdt_diff_steps_m": "lvdt_diff_m"}
+                  "lvdt_diff_ramp_m": "lvdt_diff_m", "lvdt_diff_steps_m": "lvdt_diff_m",
+                  "i_dp_slope_a_per_pa": "i_dp_slope_a_per_pa", "i_dp_slope_settle_a_per_pa": "i_dp_slope_a_per_pa"}
 PAIR_FEATURES = ("lvdt_hyst_ramp_m", "lvdt_hyst_steps_m", "lvdt_hyst_m", "lvdt_diff_ramp_m", "lvdt_diff_steps_m",
                  "lvdt_diff_m")
 UNITS = {"gain_m_a": "m/A", "i_amp_a": "A", "i_std_a": "A", "null_bias_a": "A", "i_mean_a": "A",
          "lvdt_hyst_ramp_m": "m", "lvdt_hyst_steps_m": "m", "lvdt_hyst_m": "m",
-         "lvdt_diff_ramp_m": "m", "lvdt_diff_steps_m": "m", "lvdt_diff_m": "m"}
+         "lvdt_diff_ramp_m": "m", "lvdt_diff_steps_m": "m", "lvdt_diff_m": "m",
+         "i_dp_slope_a_per_pa": "A/Pa", "i_dp_slope_settle_a_per_pa": "A/Pa"}
 DESCRIPTION = {
     "gain_m_a": "servo-valve mechanical gain, spool LVT / coil current at the 2 Hz of the sine (lock-in)",
     "i_amp_a": "coil-current amplitude at the 2 Hz of the sine (lock-in)",
@@ -133,6 +145,8 @@ DESCRIPTION = {
     "i_std_a": "coil-current std over the window",
     "i_mean_a": "mean coil current over the window",
     "lvdt_diff_m": "mean |LVDT1 - LVDT2| over the window",
+    "i_dp_slope_a_per_pa": "regression slope of the coil current on the measured delta-p over the record",
+    "i_dp_slope_settle_a_per_pa": "regression slope of the coil current on the measured delta-p over the settle segments",
 }
 
 
@@ -143,11 +157,14 @@ DESCRIPTION = {
 def critical_sizes() -> dict[str, float]:
     """Critical size of each mode with the default constants, in the unit of its `FaultState`
     field: a_c of the crack [m] (plastic collapse at the current limit), the loss-of-control
-    demagnetization [-], the offset whose null bias reaches 4 mA [m], the backlash limit [m]."""
+    demagnetization [-], the offset whose null bias reaches 4 mA [m], the backlash limit [m], the
+    edge radius at twice the new null leakage [m], the seal wear at the required stall force [m]."""
     c = CR.DEFAULTS
     a_c = CR.critical_depth(CR.BLADE.moment_per_amp * c["current_limit_a"][0], c["flow_stress_pa"][0])
     return {"crack": a_c, "demagnetization": DM.DEFAULTS["critical"][0], "jet_pipe": JP.DEFAULTS["critical_m"][0],
-            "backlash": BL.DEFAULTS["limit_m"][0]}
+            "backlash": BL.DEFAULTS["limit_m"][0],
+            "spool_wear": SW.critical_radius(SW.DEFAULTS["clearance_m"][0], SW.LEAK_RATIO),
+            "seal_leakage": SL.DEFAULTS["critical_m"][0]}
 
 
 def failure_fractions() -> dict[str, float]:
@@ -155,7 +172,8 @@ def failure_fractions() -> dict[str, float]:
     return {name: FM.CLASSES[name].failure_fraction for name in FAULTS}
 
 
-SIZE_UNITS = {"crack": "m", "demagnetization": "-", "jet_pipe": "m", "backlash": "m"}
+SIZE_UNITS = {"crack": "m", "demagnetization": "-", "jet_pipe": "m", "backlash": "m", "spool_wear": "m",
+              "seal_leakage": "m"}
 
 
 def faulty(params: P.PairParams, fault: str, size: float, actuator: int = 0) -> P.PairParams:
@@ -169,6 +187,13 @@ def faulty(params: P.PairParams, fault: str, size: float, actuator: int = 0) -> 
 
 # ----------------------------------------------------------------------------------------------
 # Features from recorded signals
+
+
+def _slope(y, x):
+    """Regression slope cov(y, x)/var(x) along axis 1, per trailing column of ``y`` ``(B, T, ...)``."""
+    dx = x - jnp.mean(x, axis=1, keepdims=True)
+    dy = y - jnp.mean(y, axis=1, keepdims=True)
+    return jnp.sum(dy * dx, axis=1) / jnp.sum(dx * dx, axis=1)
 
 
 def _ticks(t_s: float, rate_hz: float, n_warm: int) -> int:
@@ -213,7 +238,12 @@ def check_features(rec: dict, ps, n_warm: int) -> dict[str, jax.Array]:
     steps = [v for k, v in segs.items() if k.startswith(("step_", "return_"))]
     d_steps = jnp.concatenate([d[:, s0:s1] for s0, s1 in steps], axis=1)
     h_steps = jnp.concatenate([h[:, s0:s1] for s0, s1 in steps], axis=1)
-    return {
+    extra = {}
+    if "dp" in rec:  # (B, T, 2) per actuator
+        dp = rec["dp"][:, n_warm:]
+        dps = jnp.concatenate([rec["dp"][:, slice(*segs["settle"])], rec["dp"][:, slice(*segs["settle_end"])]], axis=1)
+        extra = {"i_dp_slope_a_per_pa": _slope(i[:, n_warm:], dp), "i_dp_slope_settle_a_per_pa": _slope(settle, dps)}
+    return extra | {
         "gain_m_a": xx / xi,
         "i_amp_a": 2.0 * xi / n,
         "null_bias_a": jnp.mean(settle, axis=1),
@@ -238,6 +268,7 @@ def flight_features(rec: dict, n_warm: int) -> dict[str, jax.Array]:
         "i_mean_a": jnp.mean(i, axis=1),
         "lvdt_diff_m": jnp.mean(jnp.abs(rec["lvdt_diff"][:, n_warm:]), axis=1),
         "lvdt_hyst_m": jnp.mean((rec["lvdt_diff"] * motion_direction(rec["x_cmd"]))[:, n_warm:], axis=1),
+        "i_dp_slope_a_per_pa": _slope(i, rec["dp"][:, n_warm:]),
     }
 
 
@@ -525,7 +556,8 @@ def summarise(raw: dict) -> dict:
         "confounder_ratio": "|confounder| / |F(s)-F(0)| at s = 15 % and 30 % of critical; temperature: change over "
                             "the 5-95 % range of the fleet's fluid temperatures; manufacturing: 1-sigma over the units",
         "pct": "size in % of the mode's critical size (crack: a_c, failure at 30 %; demagnetization: loss of "
-               "control, failure at 80 %; jet pipe: null bias = integrator authority; backlash: limit)",
+               "control, failure at 80 %; jet pipe: null bias = integrator authority; backlash: limit; spool wear: "
+               "null leakage twice the new valve's; seal leakage: stall force at its requirement)",
     }, "settings": {"pcts": list(raw["pcts"]), "n_keys": raw["n_keys"], "n_units": raw["n_units"],
                     "temperatures_k": raw["temperatures_k"], "n_systems": raw.get("n_systems"),
                     "sim_s": raw.get("sim_s")}, "faults": {}}
@@ -627,14 +659,19 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="reduced sweep (5 sizes, 2 keys, 8 units)")
     ap.add_argument("--keys", type=int, default=None, help="check scenarios per size (default 4, quick 2)")
     ap.add_argument("--units", type=int, default=None, help="units of the manufacturing spread (default 20, quick 8)")
+    ap.add_argument("--faults", default=",".join(FAULTS), help=f"comma-separated modes (default all: {','.join(FAULTS)})")
     args = ap.parse_args(argv)
+    faults = tuple(f for f in args.faults.split(",") if f)
+    bad = [f for f in faults if f not in FAULTS]
+    if bad or not faults:
+        ap.error(f"--faults = {args.faults!r}: allowed {', '.join(FAULTS)}")
     for name, v in (("--keys", args.keys), ("--units", args.units)):
         if v is not None and v < 2:
             ap.error(f"{name} = {v}: at least 2 (a standard deviation needs two)")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    raw = run(quick=args.quick, n_keys=args.keys, n_units=args.units)
+    raw = run(quick=args.quick, n_keys=args.keys, n_units=args.units, faults=faults)
     doc = summarise(raw)
     doc["settings"]["wall_s"] = time.perf_counter() - t0
     doc["settings"]["quick"] = args.quick

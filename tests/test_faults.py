@@ -208,7 +208,7 @@ def test_crack_raises_mechanical_gain_as_the_sensitivity_predicts():
     sens = math.log(gain(up) / g0) / math.log(1.01)  # d ln g / d ln k_w of the model
     assert -1.0 < sens < -0.5
     a = 0.16 * CR.BLADE.thickness_m  # ≈ the failure size 0.3 a_c
-    faulty = FLT.apply_faults(p, FLT.FaultState(jnp.asarray([a, 0.0]), *(jnp.zeros(2),) * 3))
+    faulty = FLT.apply_faults(p, FLT.FaultState.zeros((2,), jnp.float64).replace(crack_m=jnp.asarray([a, 0.0])))
     r = float(CR.stiffness_ratio(jnp.asarray(a)))
     assert r == pytest.approx(1 - 0.013, abs=5e-4)  # docs/model.md §3.1 table
     g = gain(faulty)
@@ -264,7 +264,7 @@ def test_excess_integral_equals_the_sum_over_every_threshold(dtype):
 def test_demagnetization_scales_torque_constants():
     p = nominal(jnp.float64)
     d = 0.1
-    q = FLT.apply_faults(p, FLT.FaultState(jnp.zeros(2), jnp.asarray([d, 0.0]), jnp.zeros(2), jnp.zeros(2)))
+    q = FLT.apply_faults(p, FLT.FaultState.zeros((2,), jnp.float64).replace(demag=jnp.asarray([d, 0.0])))
     tm0 = jax.tree.map(lambda a: a[0], p.actuators.torque_motor)
     tm1 = jax.tree.map(lambda a: a[0], q.actuators.torque_motor)
     kt0, km0 = torque_motor.torque_constants(tm0, 313.15)
@@ -335,7 +335,7 @@ def test_exceedance_excess_equals_a_run_by_run_sum(n):
 def test_jet_offset_null_bias_and_critical_offset():
     p = nominal(jnp.float64)
     x0 = 5e-6
-    q = FLT.apply_faults(p, FLT.FaultState(jnp.zeros(2), jnp.zeros(2), jnp.asarray([x0, 0.0]), jnp.zeros(2)))
+    q = FLT.apply_faults(p, FLT.FaultState.zeros((2,), jnp.float64).replace(jet_offset_m=jnp.asarray([x0, 0.0])))
     assert float(q.actuators.first_stage.x_j0[0]) == pytest.approx(float(p.actuators.first_stage.x_j0[0]) + x0)
     i_nb = JP.null_bias_current(p, x0)
     # closed form at null: x_j = 0 → θ = −x_j0/r_j, K_t i = (K_a − K_m + r_f² k_w) (−θ)
@@ -437,7 +437,7 @@ def test_archard_wear_linear_in_load_times_sliding(flight):
 def test_backlash_sets_the_free_play():
     p = nominal(jnp.float64)
     b = 2.0e-4
-    q = FLT.apply_faults(p, FLT.FaultState(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.asarray([0.0, b])))
+    q = FLT.apply_faults(p, FLT.FaultState.zeros((2,), jnp.float64).replace(backlash_m=jnp.asarray([0.0, b])))
     me = jax.tree.map(lambda a: a[1], q.actuators.mechanics)
     b_tot = float(me.backlash)
     assert b_tot == pytest.approx(float(p.actuators.mechanics.backlash[1]) + b)
@@ -490,17 +490,21 @@ def test_more_usage_grows_each_fault_more(flight, measures):
     s_large = dataclasses.replace(s, commands=dataclasses.replace(s.commands, large_fraction=0.2))
     fl_large = jax.jit(lambda k: S.sample_flight(k, s_large, jnp.float64))(jax.random.key(11))
     assert int(jnp.sum(fl_large.usage.n_cmd_large)) > 1.5 * int(jnp.sum(u.n_cmd_large))
+    more_commands = jax.jit(lambda fl: U.flight_measures(fl, s_large, 0))(fl_large)
     more = {
-        "crack_m": jax.jit(lambda fl: U.flight_measures(fl, s_large, 0))(fl_large),
+        "crack_m": more_commands,
         "demag": eqx.tree_at(lambda x: x.usage.temp_fluid_k, fl, u.temp_fluid_k + 5.0 * u.valid.astype(jnp.float64)),
         "jet_offset_m": eqx.tree_at(lambda x: x.usage.f_dist_n, fl, 1.5 * u.f_dist_n),
         "backlash_m": eqx.tree_at(lambda x: x.usage.k_load_n_per_m, fl, 2.0 * u.k_load_n_per_m),
+        "edge_radius_m": more_commands,
+        "seal_wear_m": eqx.tree_at(lambda x: x.usage.k_load_n_per_m, fl, 2.0 * u.k_load_n_per_m),
     }
     spec = FLT.parse_faults({"exclusive": False, **{m: {"aircraft": [1], "actuator": "1"} for m in FLT.MODES}})
     models = jax.tree.map(lambda a: a[0], FLT.sample_fault_models(jax.random.key(0), spec, 1, jnp.float64))
     models = eqx.tree_at(lambda m: (m.demagnetization.t0_k, m.jet_pipe.threshold_n), models,
                          (jnp.full(2, 295.0), jnp.full(2, 1.2e3)))
-    start = FLT.FaultState(jnp.full(2, 3e-5), jnp.full(2, 0.02), jnp.full(2, 1e-6), jnp.full(2, 1e-5))
+    start = FLT.FaultState(jnp.full(2, 3e-5), jnp.full(2, 0.02), jnp.full(2, 1e-6), jnp.full(2, 1e-5), jnp.full(2, 1e-6),
+                           jnp.full(2, 1e-6))
     onset = jnp.asarray(max(int(jnp.max(getattr(models, n).onset_flight)) for n in FLT.MODES) + 1)
     g0 = FLT.grow(models, start, None, base, onset)
     for name, fl2 in more.items():
@@ -516,19 +520,21 @@ def test_more_usage_grows_each_fault_more(flight, measures):
 
 def test_t_vars_come_from_fault_state():
     assert io.T_VARS is FLT.T_VARS
-    assert FLT.T_VARS == FLT.FaultState.zeros((2,), jnp.float32).names == ("crack_m", "demag", "jet_offset_m", "backlash_m")
+    assert FLT.T_VARS == FLT.FaultState.zeros((2,), jnp.float32).names == ("crack_m", "demag", "jet_offset_m", "backlash_m",
+                                                                        "edge_radius_m", "seal_wear_m")
 
 
 def test_grow_onset_and_status():
     spec = FLT.parse_faults({"crack": {"aircraft": [1], "actuator": "2", "onset_min_flight": 3, "onset_max_flight": 3}})
     models = jax.tree.map(lambda a: a[0], FLT.sample_fault_models(jax.random.key(1), spec, 1, jnp.float64))
-    z = FLT.FaultState(*(jnp.zeros(2),) * 4)
+    z = FLT.FaultState.zeros((2,), jnp.float64)
     b = U.N_RANGE_BINS
     usage = dict(spring_cycles=jnp.zeros((2, b)).at[:, -5].set(300.0),
                  spring_range_sum_a=jnp.zeros((2, b)).at[:, -5].set(300.0 * 8e-3),
                  magnet_excess_ks=jnp.full((2, len(U.MAGNET_T0_GRID_K)), 1e6),
                  gust_excess_n=jnp.full((len(U.GUST_THRESHOLD_GRID_N),), 1e8),
-                 bearing_work_nm=jnp.full((2,), 1e8))
+                 bearing_work_nm=jnp.full((2,), 1e8), valve_volume_m3=jnp.full((2,), 0.1),
+                 valve_on_s=jnp.full((2,), 1.8e4))
     grow = jax.jit(FLT.grow)
     f2 = grow(models, z, None, usage, jnp.asarray(2))
     assert all(float(jnp.max(jnp.abs(getattr(f2, n)))) == 0.0 for n in FLT.T_VARS)
@@ -547,14 +553,15 @@ def test_grow_onset_and_status():
         assert float(st["size_pct"][1, 0]) == pytest.approx(100 * a / float(models.crack.critical[1]))
 
 
-@pytest.mark.parametrize("mode,size", [("demagnetization", 0.124), ("jet_pipe", 21.3e-6), ("backlash", 0.3e-3)])
+@pytest.mark.parametrize("mode,size", [("demagnetization", 0.124), ("jet_pipe", 21.3e-6), ("backlash", 0.3e-3),
+                                       ("spool_wear", 15.0e-6), ("seal_leakage", 20.4e-6)])
 def test_failure_fires_at_the_stated_size(mode, size):
     spec = FLT.parse_faults({mode: {"aircraft": [1], "actuator": "both"}})
     models = jax.tree.map(lambda a: a[0], FLT.sample_fault_models(jax.random.key(2), spec, 1, jnp.float64))
     m = getattr(models, mode)
-    frac = {"demagnetization": 0.8, "jet_pipe": 1.0, "backlash": 1.0}[mode]
+    frac = {"demagnetization": 0.8, "jet_pipe": 1.0, "backlash": 1.0, "spool_wear": 1.0, "seal_leakage": 1.0}[mode]
     assert m.failure_fraction == frac and float(m.critical[0]) == pytest.approx(size)
-    z = FLT.FaultState(*(jnp.zeros(2),) * 4)
+    z = FLT.FaultState.zeros((2,), jnp.float64)
     f = eqx.tree_at(lambda s: getattr(s, m.field), z, jnp.asarray([0.999, 1.001]) * frac * size)
     st = FLT.fault_status(models, f)
     assert st["failed"][:, FLT.MODES.index(mode)].tolist() == [False, True]
@@ -567,8 +574,8 @@ def test_sampling_is_deterministic_and_assigns_as_configured():
     c = FLT.sample_fault_models(jax.random.key(6), spec, 10, jnp.float64)
     assert all(bool(jnp.array_equal(u, v)) for u, v in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
     assert not all(bool(jnp.array_equal(u, v)) for u, v in zip(jax.tree.leaves(a), jax.tree.leaves(c)))
-    per_aircraft = np.asarray(a.present.any(axis=1))  # (A, 4)
-    assert per_aircraft.sum(axis=0).tolist() == [3, 3, 3, 0]
+    per_aircraft = np.asarray(a.present.any(axis=1))  # (A, modes)
+    assert per_aircraft.sum(axis=0).tolist() == [3, 3, 3] + [0] * (len(FLT.MODES) - 3)
     assert per_aircraft.sum(axis=1).max() == 1  # one mode at a time
     assert np.asarray(a.present).sum(axis=1).max() == 1  # one actuator per aircraft by default
     onset = np.asarray(a.crack.onset_flight)
@@ -625,7 +632,7 @@ def test_bad_fault_tables_raise_config_errors(table, match):
 def test_several_modes_allowed_when_not_exclusive():
     spec = FLT.parse_faults({"exclusive": False, "crack": {"aircraft": [1, 2]}, "jet_pipe": {"aircraft": [2]}})
     m = FLT.sample_fault_models(jax.random.key(0), spec, 3, jnp.float64)
-    assert np.asarray(m.present.any(axis=1))[1].tolist() == [True, False, True, False]
+    assert np.asarray(m.present.any(axis=1))[1].tolist() == [True, False, True] + [False] * (len(FLT.MODES) - 3)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -46,7 +46,7 @@ PAPER = ROOT / "configs" / "paper.toml"
 
 class Wear(eqx.Module):
     """A linear test law: each fault grows by ``rate`` per flight hour, fails at ``critical``;
-    leaves ``(2, 4)`` per aircraft (actuator × `io.T_VARS`)."""
+    leaves ``(2, n)`` per aircraft (actuator × `io.T_VARS`)."""
 
     rate: jax.Array  # [state unit / h]
     critical: jax.Array  # [state unit]
@@ -79,10 +79,10 @@ WEAR = fleet.FaultCampaign(name="wear", modes=("backlash",), max_flights=8, spec
 
 
 def wear_models(dtype, n_aircraft=2):
-    rate = np.zeros((n_aircraft, 2, 4))
+    rate = np.zeros((n_aircraft, 2, len(io.T_VARS)))
     for a, act, r in WEAR_RATE:
         rate[a, act, 3] = r
-    crit = np.ones((n_aircraft, 2, 4))
+    crit = np.ones((n_aircraft, 2, len(io.T_VARS)))
     crit[..., 3] = WEAR_CRIT
     return Wear(jnp.asarray(rate, dtype), jnp.asarray(crit, dtype))
 
@@ -141,7 +141,7 @@ def runs(quick, tmp_path_factory):
     killed = fleet.run_campaign(cfg, nominal, base / "c", stop_after=2, **h)
     resumed = fleet.run_campaign(cfg, nominal, base / "c", resume=True, **h)
     z = jnp.zeros((cfg.aircraft, 2), cfg.jnp_dtype)
-    faults0 = fleet.FaultState(crack_m=z, demag=z, backlash_m=z, jet_offset_m=z.at[0, 0].set(2.0e-6))
+    faults0 = fleet.FaultState.zeros(z.shape, z.dtype).replace(jet_offset_m=z.at[0, 0].set(2.0e-6))
     faulty = fleet.run_campaign(cfg, nominal, None, faults0=faults0, **h)
     return dict(a=a, b=b, killed=killed, resumed=resumed, faulty=faulty, base=base, faults0=faults0)
 
@@ -175,9 +175,9 @@ def test_fleet_params_inside_bands_and_differ(quick, sharded_run, getkey):
 
 def test_apply_faults_maps_fault_state_to_parameters(quick):
     cfg, nominal = quick
-    f = fleet.FaultState(crack_m=jnp.asarray([1e-4, 0.0], cfg.jnp_dtype), demag=jnp.asarray([0.1, 0.0], cfg.jnp_dtype),
-                         jet_offset_m=jnp.asarray([0.0, 3e-6], cfg.jnp_dtype),
-                         backlash_m=jnp.asarray([0.0, 5e-5], cfg.jnp_dtype))
+    f = fleet.FaultState.zeros((2,), cfg.jnp_dtype).replace(
+        crack_m=jnp.asarray([1e-4, 0.0], cfg.jnp_dtype), demag=jnp.asarray([0.1, 0.0], cfg.jnp_dtype),
+        jet_offset_m=jnp.asarray([0.0, 3e-6], cfg.jnp_dtype), backlash_m=jnp.asarray([0.0, 5e-5], cfg.jnp_dtype))
     p = fleet.apply_faults(nominal, f)
     ap, a0 = p.actuators, nominal.actuators
     np.testing.assert_allclose(ap.torque_motor.demag, a0.torque_motor.demag + f.demag)
@@ -195,7 +195,7 @@ def test_apply_faults_maps_fault_state_to_parameters(quick):
     np.testing.assert_allclose(1.0 - ratio, 1.0 - float(CRACK.stiffness_ratio(jnp.asarray(1e-4))), rtol=1e-5)
     # docs/model.md §3.1 table: −1.3 % at α = 0.16 (the failure size), −15 % at α = 0.5
     np.testing.assert_allclose(1.0 - CRACK.stiffness_ratio(jnp.asarray([0.16 * h, 0.5 * h])), [0.013, 0.15], rtol=0.05)
-    healthy = fleet.apply_faults(nominal, fleet.FaultState(*(jnp.zeros((2,), cfg.jnp_dtype),) * 4))
+    healthy = fleet.apply_faults(nominal, fleet.FaultState.zeros((2,), cfg.jnp_dtype))
     assert all(bool(jnp.array_equal(u, v)) for u, v in zip(jax.tree.leaves(healthy), jax.tree.leaves(nominal)))
 
 
@@ -228,7 +228,7 @@ def test_grow_hook_receives_the_flight_usage_and_its_result_is_carried(quick):
     fl, st2 = CMP.initial(cfg, nominal)
     new_state, out = jax.eval_shape(lambda p, m, s: CMP.run_chunk(p, m, s, cfg=cfg, laws=laws), fl, wear_models(dt), st2)
     assert seen == [(fleet.FaultState, fleet.UsageState, True, ())]
-    assert out["faults"].shape == (cfg.aircraft, cfg.chunk, 2, 4) and new_state.faults.crack_m.shape == (cfg.aircraft, 2)
+    assert out["faults"].shape == (cfg.aircraft, cfg.chunk, 2, len(FC.MODES)) and new_state.faults.crack_m.shape == (cfg.aircraft, 2)
     assert out["active"].shape == (cfg.aircraft, cfg.chunk) and new_state.active.dtype == jnp.bool_
 
 
@@ -347,12 +347,13 @@ def test_an_onset_beyond_the_healthy_flights_but_within_the_campaign_is_accepted
 def test_shipped_configs_are_valid():
     cfg, _ = fleet.load_campaign(PAPER)
     assert (cfg.aircraft, cfg.flights) == (10, 100)
-    assert [fc.name for fc in cfg.faults] == ["crack", "demagnetization", "jet_pipe", "backlash"]
+    assert [fc.name for fc in cfg.faults] == ["crack", "demagnetization", "jet_pipe", "backlash", "spool_wear",
+                                              "seal_leakage"]
     for fc in cfg.faults:  # one mode per campaign, 3 faulty aircraft, one of them in the test split
         (mode,) = [m for m in fc.spec.modes if m.count]
         assert fc.modes == (mode.name,) and mode.count == 3 and set(mode.aircraft) & set(cfg.test_aircraft)
-    back = cfg.faults[-1]
-    assert back.window_every == 40 and back.check_every == 5 and back.dense_above_pct == 100.0
+    for back in cfg.faults[3:]:  # the wear modes: the reduced schedule for the whole life
+        assert back.window_every == 40 and back.check_every == 5 and back.dense_above_pct == 100.0
     assert all(fc.usage_every == 1 for fc in cfg.faults)  # every flight its own usage (docs/design.md)
     assert all(not fc.controls and 3 * cfg.chunk_of(fc) * cfg.scenario.windows.count >= 700 for fc in cfg.faults)
     assert cfg.solver == "heun" and cfg.dt_s == 1.0e-4
@@ -360,7 +361,8 @@ def test_shipped_configs_are_valid():
     assert cfg.flights * cfg.scenario.flight.mean_duration_h * cfg.aircraft == 5000.0
     assert cfg.scenario.windows.count == 8
     q, _ = fleet.load_campaign(QUICK)  # every mode, 3 faulty aircraft each, onset after a baseline
-    assert [fc.name for fc in q.faults] == ["crack", "demagnetization", "jet_pipe", "backlash"]
+    assert [fc.name for fc in q.faults] == ["crack", "demagnetization", "jet_pipe", "backlash", "spool_wear",
+                                            "seal_leakage"]
     for fc in q.faults:
         (mode,) = [m for m in fc.spec.modes if m.count]
         assert fc.modes == (mode.name,) and mode.count == 3 and set(mode.aircraft) & set(q.test_aircraft)

@@ -72,6 +72,14 @@ class Fields:
         """The fields, in order."""
         return self._names
 
+    def replace(self, **values) -> "Fields":
+        """A copy with the fields named in ``values`` replaced, the others kept. **Raises:**
+        ``TypeError`` naming a field it does not hold."""
+        unknown = sorted(set(values) - set(self._names))
+        if unknown:
+            raise TypeError(f"{type(self).__name__}: fields {self._names}; unknown {unknown}")
+        return self._make(self._names, tuple(values.get(n, v) for n, v in zip(self._names, self._values)))
+
     def __getattr__(self, name):
         try:
             return self._values[object.__getattribute__(self, "_names").index(name)]
@@ -101,6 +109,8 @@ class FaultState(Fields):
     - ``demag``: irreversible demagnetization of the torque-motor magnet D [-].
     - ``jet_offset_m``: jet-pipe (nozzle) offset at the receivers [m].
     - ``backlash_m``: rod-end free play from wear [m].
+    - ``edge_radius_m``: radius of the servo-valve spool's metering edges from erosion [m].
+    - ``seal_wear_m``: radial wear of the piston seal [m].
     """
 
     __slots__ = ()
