@@ -2,9 +2,10 @@
 with ``--resume``, gives the datasets of an uninterrupted run, bit for bit.
 
 Each run is ``ehsa-jax fleet`` on tests/data/small_campaign.toml in a fresh process. The kill point
-is set by a driver that monkeypatches the writer inside that process and SIGKILLs it there: in a
-checkpoint save, after every file of the step is written and before orbax commits it (renames its
-temporary folder); in a dataset write, after the first blocks of the HDF5 file. The last variant is
+is set by a driver (tests/kill_driver.py) that monkeypatches the writer inside that process and
+SIGKILLs it there: in a checkpoint save, after every file of the step is written and before orbax
+commits it (renames its temporary folder); in a dataset write, after the first blocks of the HDF5
+file. The last variant is
 killed from outside, by the test, as soon as a checkpoint's temporary folder appears. The reference
 is an uninterrupted run of the same configuration in its own process (for the one variant of the
 default suite, the dataset that the killed run, uninterrupted until then, was about to write). The
@@ -18,7 +19,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -31,60 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "tests" / "data" / "small_campaign.toml"
 CACHE = ROOT / ".pytest_cache" / "jax-cli"
 
-DRIVER = textwrap.dedent("""
-    import os, signal, sys
-
-    hook, out, argv = sys.argv[1], sys.argv[2], sys.argv[3:]
-    kind, _, target = hook.partition(":")
-
-    def die():
-        os.kill(os.getpid(), signal.SIGKILL)
-
-    def same(a, b):
-        return os.path.realpath(str(a)) == os.path.realpath(str(b))
-
-    if kind == "checkpoint":  # target: "<folder relative to out>/<step>"
-        from orbax.checkpoint._src.path import atomicity
-
-        folder, step = os.path.split(target)
-        real = atomicity.AtomicRenameTemporaryPath.finalize
-
-        async def finalize(self):
-            tmp = self.get()
-            if same(tmp.parent, os.path.join(out, folder)) and tmp.name.startswith(step + "."):
-                die()  # every file of the step written, not yet renamed into place
-            return await real(self)
-
-        atomicity.AtomicRenameTemporaryPath.finalize = finalize
-    elif kind == "dataset":  # target: the dataset file relative to out
-        import h5py
-        from ehsa_jax import io
-
-        real_write, real_create = io._write_hdf5, h5py.Group.create_dataset
-        where = os.path.dirname(os.path.join(out, target))
-        stem = os.path.splitext(os.path.basename(target))[0]
-
-        def write(path, ds, compression):
-            if os.path.basename(path).startswith(f".{stem}.tmp-") and same(os.path.dirname(path), where):
-                # what this run, uninterrupted so far, was about to write: kept beside out for comparison
-                real_write(os.path.join(os.path.dirname(out), f"uninterrupted-{stem}.h5"), ds, compression)
-                seen = []
-
-                def create(self, *a, **kw):
-                    seen.append(a[0] if a else kw.get("name"))
-                    if len(seen) == 4:  # three blocks of the new file written
-                        self.file.flush()
-                        die()
-                    return real_create(self, *a, **kw)
-
-                h5py.Group.create_dataset = create
-            return real_write(path, ds, compression)
-
-        io._write_hdf5 = write
-    from ehsa_jax.cli import main
-
-    sys.exit(main(argv))
-""")
+DRIVER = ROOT / "tests" / "kill_driver.py"
 
 
 def _argv(config: Path, out: Path, *extra) -> list[str]:
@@ -97,7 +44,7 @@ def _env():
 
 
 def _fleet(config: Path, out: Path, *extra, hook: str | None = None, timeout=900) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-c", DRIVER, hook, str(out), *_argv(config, out, *extra)] if hook else \
+    cmd = [sys.executable, str(DRIVER), hook, str(out), *_argv(config, out, *extra)] if hook else \
         [sys.executable, "-m", "ehsa_jax.cli", *_argv(config, out, *extra)]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=_env())
 
