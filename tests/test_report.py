@@ -22,6 +22,7 @@ from ehsa_jax.phm.settings import n_baseline_of
     ({"prognosers": ["oracle"]}, "phm.prognosers"),
     ({"n_baseline": 3}, "n_baseline"),
     ({"class_points": 0}, "class_points"),
+    ({"isolate_pairs": "yes"}, r"phm.isolate_pairs = 'yes'; allowed: true or false"),
     ({"evaluation": "in_sample"}, "phm.evaluation"),
     ({"features": {"corrosion": "gain_m_a"}}, "phm.features"),
     ({"features": {"crack": "t_fluid_k"}}, "phm.features"),
@@ -48,7 +49,8 @@ def test_phm_settings_defaults_and_baseline_from_the_onset():
     assert n_baseline_of(cfg, phm) == 100 and len(digest) == 16  # onset >= flight 50: 2 check points per flight
     system = P.build_system(phm, ("crack", "backlash"), 100)
     assert [d.name for d in system.detectors] == ["band", "error_overlap", "distance_overlap"]
-    assert system.technique == "band" and system.prognoser_names == ("paper", "physics")
+    assert system.technique == "band" and system.prognoser_names == ("paper", "physics") and system.isolate_pairs
+    assert not P.build_system(P.parse_phm({"isolate_pairs": False}), ("crack",), 100).isolate_pairs
     assert system.classifier.classes == ("healthy", "crack", "backlash")
 
 

@@ -59,6 +59,10 @@ COVARIATES: tuple[str, ...] = ("t_amb_k", "time_s")
 LOAD_COVARIATE = "dp_std_pa"
 """The measured load level of a point: the spread of the actuator's own ΔP over the record [Pa]."""
 
+PAIR: tuple[str, ...] = ("yd_step_abs_m", "yd_ramp_abs_m", "yd_abs_m", "yd_std_m")
+"""Pair indicators: read between the two actuators of the surface (the LVDT difference y_own − y_other),
+so that a change at one actuator's rod moves them on both (`ehsa_jax.phm.isolation`)."""
+
 LOAD_CORRECTED: tuple[str, ...] = ("yd_step_abs_m", "yd_ramp_abs_m", "yd_abs_m", "yd_std_m")
 """Indicators also corrected for `LOAD_COVARIATE`: the LVDT difference holds the elastic deflection
 of the mounts and rod-end connections under the load, y₁ − y₂ = F/k + (play), and the ground wind that

@@ -51,6 +51,7 @@ from ..faults import registry
 from ..faults.config import MODES
 from .classifiers import HEALTHY, class_weights, classification_rows
 from .forecast import RULForecast
+from .isolation import attribute, deviations, partners
 from .lives import Trajectory, UnitStream
 from .stages import AbstractClassifier, AbstractDetector, AbstractPrognoser, AbstractSelector
 from .units import Unit, blind
@@ -73,7 +74,8 @@ class PHMSystem:
     diagnosis; ``classifier``; ``prognosers``: ``((name, ((mode, prognoser), ...)), ...)``, every
     named prognoser is run on every diagnosed unit of its modes; ``correct``: the indicators
     corrected for the measured operating condition; ``class_points``: the points of an alarm the
-    diagnosis decides on.
+    diagnosis decides on; ``isolate_pairs``: each pair indicator's deviation is attributed to
+    the actuator of the pair that deviates more before detection (`ehsa_jax.phm.isolation`).
     """
 
     modes: tuple[str, ...]
@@ -85,6 +87,7 @@ class PHMSystem:
     prognosers: tuple = ()
     correct: bool = True
     class_points: int = 4
+    isolate_pairs: bool = True
 
     def __post_init__(self):
         names = [d.name for d in self.detectors]
@@ -208,6 +211,12 @@ class _Detections:
             sy = self.system
             xs = [IND.monitored_indicators(blind(u).series, monitored, sy.n_baseline, correct=sy.correct)
                   for u in self.units]
+            if sy.isolate_pairs:
+                pair = np.array([m in IND.PAIR for m in monitored])
+                flights = [u.series.flight for u in self.units]
+                mate = partners([u.key for u in self.units])
+                xs = [attribute(x, flights[i], xs[mate[i]], flights[mate[i]], pair, sy.n_baseline) if i in mate else x
+                      for i, x in enumerate(xs)]
             need = sy.n_baseline + 2 * max(getattr(getattr(d, "config", None), "window", 1) for d in sy.detectors)
             x, _ = IND.stack_padded([np.concatenate([v, np.repeat(v[-1:], max(0, need - v.shape[0]), axis=0)]) for v in xs])
             per = {}
@@ -218,17 +227,9 @@ class _Detections:
             for i, (u, v) in enumerate(zip(self.units, xs)):
                 n = v.shape[0]
                 out[u.key] = {name: (r.flags[i, :n], r.valid[i, :n], _first(r.flags[i, :n])) for name, r in per.items()}
-                out[u.key]["culprit"] = _culprit(v, sy.n_baseline)
+                out[u.key]["culprit"] = np.argmax(deviations(v, sy.n_baseline), axis=1)
             self.cache[monitored] = out
         return self.cache[monitored]
-
-
-def _culprit(x: np.ndarray, n_baseline: int) -> np.ndarray:
-    """Per point, the index of the monitored indicator farthest from its baseline in baseline standard
-    deviations ``(N,)``: which indicator an alarm is attributed to."""
-    b = x[:n_baseline]
-    sd = np.where(b.std(axis=0, ddof=1) > 0, b.std(axis=0, ddof=1), 1.0)
-    return np.argmax(np.abs(x - b.mean(axis=0)) / sd, axis=1)
 
 
 @eqx.filter_jit

@@ -44,6 +44,8 @@ class PHMSettings:
     - ``detectors``: the detectors run and scored (default the paper's three, `ehsa_jax.phm.registry`);
       ``technique``: the one whose alarms drive the diagnosis (default ``band``).
     - ``correct``: condition correction of the indicators (default true).
+    - ``isolate_pairs``: a rise of a pair indicator (the LVDT difference) is given to the actuator of
+      the pair that deviates more before detection (`ehsa_jax.phm.isolation`; default true).
     - ``classifier_width`` (10), ``classifier_depth`` (1): the MLP; ``class_points`` (4): the
       alarmed points a diagnosis decides on.
     - ``features``: ``{mode: indicator}`` to fix a mode's indicator instead of selecting it.
@@ -64,6 +66,7 @@ class PHMSettings:
     detectors: tuple[str, ...] = tuple(DET.TECHNIQUES)
     technique: str = "band"
     correct: bool = True
+    isolate_pairs: bool = True
     classifier_width: int = 10
     classifier_depth: int = 1
     class_points: int = 4
@@ -153,7 +156,7 @@ def parse_phm(table: dict | None) -> PHMSettings:
             raise ConfigError(f"phm.metrics: {err}") from None
         table["metrics"] = tuple(sorted(kw.items()))
     s = PHMSettings(**table)
-    for name in ("joint", "correct"):
+    for name in ("joint", "correct", "isolate_pairs"):
         if not isinstance(getattr(s, name), bool):
             raise ConfigError(f"phm.{name} = {getattr(s, name)!r}; allowed: true or false")
     bad = [d for d in s.detectors if d not in DETECTORS]
@@ -213,4 +216,5 @@ def build_system(phm: PHMSettings, modes: tuple[str, ...], n_baseline: int,
                      detectors=tuple(DETECTORS[d](dcfg) for d in phm.detectors), technique=phm.technique,
                      classifier=EvidenceMLP(modes=tuple(modes), config=CL.TrainConfig(width=phm.classifier_width,
                                                                                       depth=phm.classifier_depth)),
-                     prognosers=tuple(prognosers), correct=phm.correct, class_points=phm.class_points)
+                     prognosers=tuple(prognosers), correct=phm.correct, class_points=phm.class_points,
+                     isolate_pairs=phm.isolate_pairs)
