@@ -9,7 +9,9 @@ r"""The end-to-end run and its report: campaigns → the PHM system out of sampl
    (healthy, carrier of a fault, healthy sibling of a carrier) and flight log.
 3. **The PHM system** of the ``[phm]`` table (`ehsa_jax.phm.build_system`), evaluated out of sample
    (`ehsa_jax.phm.evaluate`: nested leave-one-aircraft-out; every stage fitted on the other
-   aircraft; each unit diagnosed from its own measured points, causally).
+   aircraft; each unit diagnosed from its own measured points, causally); each finished fold is
+   kept in ``out/report/folds`` until the report is written, so a run killed here resumes at the
+   next fold (`ehsa_jax.phm.fold_store`).
 4. **Scores** (`ehsa_jax.phm.score`, `pool`): detection, false alarms, classification and each
    prognoser's RUL predictions against the truth, every unit counted, with 95 % intervals.
 5. **Report** in ``out/report/``: ``results.json``, ``results.md`` (each figure against the paper's,
@@ -25,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import shutil
 import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -53,6 +56,9 @@ DEVELOPMENT_SEEDS: tuple[int, ...] = (20261214, 20261215, 20261216)
 
 SEEDS_BARRIER_S = 7 * 24 * 3600.0
 """How long the processes of a spread `run_seeds` wait for the others to finish their seeds [s]."""
+
+FOLDS = "folds"
+"""The folder in ``out/report`` where a running report keeps its finished folds (`ehsa_jax.phm.fold_store`)."""
 
 
 def evaluation_seeds(master: int, k: int) -> list[int]:
@@ -145,11 +151,15 @@ def record_schedules(cfg) -> dict:
 # one seed
 
 
-def _study(cfg, nominal, phm, out: Path, progress: bool, log):
-    """Campaigns, units and the evaluated PHM system of one seed: ``(study outcome, units, timings)``."""
+def _study(cfg, nominal, phm, out: Path, progress: bool, log, identity: str | None = None):
+    """Campaigns, units and the evaluated PHM system of one seed: ``(study outcome, units, timings)``.
+
+    With an ``identity`` (`report_identity`) every finished fold is kept in ``out/report/folds``
+    (`ehsa_jax.phm.fold_store`), so that a report killed midway resumes at its next fold."""
     import jax
 
     from . import phm as P
+    from .phm.fold_store import FoldStore
     from .phm.settings import n_baseline_of
 
     healthy_ds, fault_ds, timings = _campaigns(cfg, nominal, out, progress)
@@ -163,7 +173,8 @@ def _study(cfg, nominal, phm, out: Path, progress: bool, log):
     log(f"PHM system: {len(units)} units, modes {list(modes)}, baseline {nb} points, detectors "
         f"{[d.name for d in system.detectors]} (diagnosis by {system.technique}), prognosers {list(system.prognoser_names)}, "
         f"evaluation {phm.evaluation}")
-    study = P.evaluate(system, units, jax.random.key(cfg.seed), holdout=holdout, log=log)
+    store = None if identity is None else FoldStore(out / "report" / FOLDS, identity)
+    study = P.evaluate(system, units, jax.random.key(cfg.seed), holdout=holdout, log=log, store=store)
     return study, units, timings
 
 
@@ -219,7 +230,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
             return prev
     out.mkdir(parents=True, exist_ok=True)
     log(f"run: {config} (config {digest}), seed {cfg.seed}, output {out}")
-    study, units, timings = _study(cfg, nominal, phm, out, progress, log)
+    study, units, timings = _study(cfg, nominal, phm, out, progress, log, identity)
     metrics = phm.metric_config()
     scored = P.score(study, metrics)
     results = dict(config=str(config), config_hash=digest, report_identity=identity, seed=int(cfg.seed),
@@ -241,6 +252,7 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
     results["wall_s"] = time.perf_counter() - t_start
     io.atomic_write_text(rep / "results.json", json.dumps(_jsonable(results), indent=1))
     io.atomic_write_text(rep / "results.md", results_markdown(results))
+    shutil.rmtree(rep / FOLDS, ignore_errors=True)  # the finished report is what is reused now
     log(f"report: {rep / 'results.json'}, {rep / 'results.md'} ({results['wall_s']:.0f} s)")
     return results
 

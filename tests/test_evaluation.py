@@ -2,6 +2,7 @@
 diagnosis or prognosis, held-out aircraft train nothing, and new stages plug in through the public API."""
 
 import dataclasses
+import json
 from typing import ClassVar
 
 import equinox as eqx
@@ -14,6 +15,7 @@ from ehsa_jax import phm as P
 from ehsa_jax.diagnostics import classifier as CL
 from ehsa_jax.diagnostics import detection as DET
 from ehsa_jax.phm import evaluation as EV
+from ehsa_jax.phm.fold_store import FoldStore, units_digest
 from ehsa_jax.phm.units import Unit
 from helpers import synthetic_study
 
@@ -113,6 +115,31 @@ def test_a_units_recorded_future_never_changes_what_was_produced_before(study):
     _same(ref, got, before=cut)
     assert got.diagnosis == ref.diagnosis  # decided before the cut
     assert not np.array_equal(got.proba[cut:], ref.proba[cut:])
+
+
+def test_a_report_killed_between_folds_resumes_at_the_next_fold_with_the_same_outcome(study, tmp_path):
+    """Folds kept in a `FoldStore` are read back, a missing one computed: every unit's outputs and
+    the scores equal an evaluation run in one go, to the last bit; a store of other units or
+    another identity is never read."""
+    units, st = study
+    store = FoldStore(tmp_path / "folds", "identity-a")
+    digest = units_digest(units)
+    for i, rec in enumerate(st.folds):
+        store.save(i, digest, rec, [o for o in st.units if o.fold == rec.name])
+    (tmp_path / "folds" / "fold_3.pkl").unlink()  # killed while the fourth fold was computed
+    lines = []
+    resumed = EV.evaluate(_system(), units, jax.random.key(1), store=store, log=lines.append)
+    assert sum("finished before" in s for s in lines) == 5 and "finished before" not in lines[3], lines
+    assert (tmp_path / "folds" / "fold_3.pkl").is_file()
+    for o in st.units:
+        _same(o, _outcome(resumed, o.unit.key))
+    assert json.dumps(P.score(resumed), sort_keys=True, default=str) == json.dumps(P.score(st), sort_keys=True, default=str)
+    f = st.folds[0]
+    assert store.load(0, digest, f.name, f.evaluated, f.training, units) is not None
+    assert FoldStore(tmp_path / "folds", "identity-b").load(0, digest, f.name, f.evaluated, f.training, units) is None
+    assert store.load(0, units_digest(units[1:]), f.name, f.evaluated, f.training, units) is None
+    (tmp_path / "folds" / "fold_0.pkl").write_bytes(b"not a pickle")
+    assert store.load(0, digest, f.name, f.evaluated, f.training, units) is None
 
 
 def test_held_out_aircraft_train_nothing_and_see_nothing_of_themselves():

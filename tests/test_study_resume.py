@@ -1,6 +1,7 @@
 """A whole study (`ehsa-jax run --seeds`) killed outright (SIGKILL) at its dangerous instants, then
 run again, ends with the reports of an uninterrupted run: every finished campaign and every
-finished seed's report is reused, the rest computed again from what is complete.
+finished seed's report is reused, the rest computed again from what is complete (a seed's
+report from its finished folds).
 
 tests/data/study_small.toml (configs/quick.toml with two fault campaigns), two seeds, in fresh
 processes sharing one persistent compilation cache. A run is killed either from outside, by the
@@ -83,7 +84,8 @@ KILLS = {
         ["seed_7/report/results.json", "seed_8/fleet/faults/crack/.dataset.tmp-*.h5"],
         ["seed_8/fleet/faults/crack/dataset.h5"]),
     "from outside, during the second seed's report": (
-        None, _second_seeds_report_started, ["seed_7/report/results.json"], ["seed_8/report/results.json"]),
+        None, _second_seeds_report_started, ["seed_7/report/results.json", "seed_8/report/folds/fold_0.pkl"],
+        ["seed_8/report/results.json"]),
     "inside the second seed's results.json write": (
         "write:seed_8/report/results.json", None, ["seed_7/report/results.json", "seed_8/report/.results.tmp-*.json"],
         ["seed_8/report/results.json"]),
@@ -135,7 +137,10 @@ def test_a_study_killed_then_run_again_gives_the_uninterrupted_reports(uninterru
     assert "taking over the lock of process" in again.stderr
     if (out / "seed_7/report/results.json").exists() and "seed_7/report/results.json" in left:
         assert "is finished with this configuration, seed and code: reused" in again.stdout
+    if "seed_8/report/folds/fold_0.pkl" in left:
+        assert "(finished before: read from" in again.stdout
     assert not (out / L.LOCK_NAME).exists() and not [p for p in out.rglob(f"*{io.TEMPORARY_TAG}*")]
+    assert not list(out.rglob("report/folds")), "a finished report keeps no folds"
     reports, datasets = uninterrupted
     assert _reports(out) == reports
     got = _datasets(out)

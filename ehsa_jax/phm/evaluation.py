@@ -50,6 +50,7 @@ from ..diagnostics import indicators as IND
 from ..faults import registry
 from ..faults.config import MODES
 from .classifiers import HEALTHY, class_weights, classification_rows
+from .fold_store import FoldStore, units_digest
 from .forecast import RULForecast
 from .isolation import attribute, deviations, partners
 from .lives import Trajectory, UnitStream
@@ -425,25 +426,36 @@ def _prognose(system: PHMSystem, out: UnitOutcome, train, dets, chosen, directio
 
 
 def evaluate(system: PHMSystem, units: Sequence[Unit], key, *, holdout: Sequence[int] = (),
-             log: Callable[[str], Any] = lambda s: None) -> StudyOutcome:
+             log: Callable[[str], Any] = lambda s: None, store: Optional[FoldStore] = None) -> StudyOutcome:
     """Run ``system`` on the study's ``units`` fold by fold (module doc); ``key`` draws every fold's
     random numbers (the fold of aircraft a: ``fold_in(key, a)``; a unit's prediction: from its fold's
     key and its identity) and the prognosers' fits (one key per prognoser and mode, so that a
-    training life is fitted alike in every fold it trains)."""
+    training life is fitted alike in every fold it trains).
+
+    With a ``store`` (`ehsa_jax.phm.fold_store.FoldStore`) each finished fold is written there and a
+    fold already there for these units is read back instead of computed: the outcome is the same."""
     units = list(units)
     fit_key = jax.random.fold_in(key, 2**30)
     detections = _Detections(system, units)
+    digest = units_digest(units) if store is not None else ""
     fits: dict = {}
     folds, outcomes = [], []
     t0 = time.perf_counter()
-    for name, evaluated, training in _folds(units, holdout):
+    for i, (name, evaluated, training) in enumerate(_folds(units, holdout)):
         t1 = time.perf_counter()
-        rec, outs = _fold(system, units, name, evaluated, training, detections, fits,
-                          jax.random.fold_in(key, int(min(evaluated))), fit_key)
+        done = store.load(i, digest, name, evaluated, training, units) if store is not None else None
+        if done is None:
+            rec, outs = _fold(system, units, name, evaluated, training, detections, fits,
+                              jax.random.fold_in(key, int(min(evaluated))), fit_key)
+            if store is not None:
+                store.save(i, digest, rec, outs)
+        else:
+            rec, outs = done
         folds.append(rec)
         outcomes.extend(outs)
         log(f"fold {name}: {sorted(rec.chosen.items())}, {len(outs)} units, "
-            f"{sum(o.diagnosis is not None for o in outs)} diagnosed ({time.perf_counter() - t1:.0f} s)")
+            f"{sum(o.diagnosis is not None for o in outs)} diagnosed "
+            + (f"({time.perf_counter() - t1:.0f} s)" if done is None else f"(finished before: read from {store.folder})"))
     stages: dict = {}
     for rec in folds:
         for k, v in rec.timings.items():
