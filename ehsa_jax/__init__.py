@@ -82,7 +82,7 @@ _EXPORTS: dict[str, str] = {
     "load_rig": "rig",
     "save_rig": "rig",
     # degradation models, prognosis, metrics
-    "WindowedRLS": "phm.degradation",
+    "WindowedRLS": "phm.rls",
     "symbolic_regression": "phm.degradation",
     "HazardZone": "prognosis",
     "SIRParticleFilter": "prognosis",

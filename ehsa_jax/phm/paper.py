@@ -21,7 +21,7 @@ case (other aircraft, run to failure) and predicts a detected unit from its own 
    g(τ; θ) (`ehsa_jax.phm.trend.select_structure`). Its constants fitted per training life give
    the prior of θ: their mean θ̄ and standard deviation s (at least ``rls_prior_rel`` |θ̄|).
 3. **Hazard zone** (`ehsa_jax.phm.lives.hazard_zone`) from the training lives.
-4. **Online tuning.** The windowed RLS (`ehsa_jax.phm.degradation.WindowedRLS`, window
+4. **Online tuning.** The windowed RLS (`ehsa_jax.phm.rls.WindowedRLS`, window
    ``rls_window``, forgetting ``rls_forgetting``) tunes θ on the unit's own points after its
    detection, one point at a time, from the prior $\mathcal N(\bar\theta, \mathrm{diag}\, s^2)$; an
    additive offset is appended to θ when the expression has none.
