@@ -203,6 +203,26 @@ def _resolve(config: str | Path) -> Path:
     return path
 
 
+def finished_report(path: Path, identity: str, log=print) -> dict | None:
+    """The finished report at ``path`` (a seed's ``results.json``) if it was made with ``identity``
+    (`report_identity`), else None: a report of another configuration, seed or code, or a file that
+    is not a readable report (not UTF-8 JSON, empty, cut short), is computed again and replaced.
+
+    **Raises:** `ConfigError` naming ``path`` when it is a directory: the report could never be
+    written there, so the run is refused before it starts."""
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, expected the report file results.json (or nothing)")
+    if not path.is_file():
+        return None
+    try:
+        prev = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, ValueError):
+        log(f"run: {path} is not a readable report: computed again")
+        return None
+    return prev if isinstance(prev, dict) and prev.get("report_identity") == identity else None
+
+
 def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: bool = True, seed: int | None = None,
         figures: bool = True, log=print, reuse: bool = True) -> dict:
     """The whole run for one seed (module doc); returns the ``results.json`` dict.
@@ -220,14 +240,10 @@ def run(config: str | Path = "paper", out: str | Path = "out/run", *, progress: 
     out = Path(out)
     identity = report_identity(_resolve(config), cfg.seed, figures)
     done = out / "report" / "results.json"
-    if reuse and done.is_file():
-        try:
-            prev = json.loads(done.read_text())
-        except (OSError, ValueError):
-            prev = {}
-        if prev.get("report_identity") == identity:
-            log(f"run: {done} is finished with this configuration, seed and code: reused")
-            return prev
+    prev = finished_report(done, identity, log)
+    if reuse and prev is not None:
+        log(f"run: {done} is finished with this configuration, seed and code: reused")
+        return prev
     out.mkdir(parents=True, exist_ok=True)
     log(f"run: {config} (config {digest}), seed {cfg.seed}, output {out}")
     study, units, timings = _study(cfg, nominal, phm, out, progress, log, identity)

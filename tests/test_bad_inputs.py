@@ -185,3 +185,27 @@ def test_binary_config_in_a_fresh_process_exits_2_without_traceback(tmp_path, su
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr.strip() == f"ehsa-jax {sub}: error: {bad}: not a UTF-8 TOML file"
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_a_bad_finished_report_is_computed_again_and_a_directory_refused_before_the_run(case, tmp_path):
+    """A seed's ``report/results.json`` is the run's own cache: a file that is not a readable report
+    is computed again (and said so); a directory in its place, where the report could never be
+    written, refuses the run before any campaign flies."""
+    from ehsa_jax import report as R
+
+    done = _bad(tmp_path / "seed" / "report" / "results.json", case)
+    lines = []
+    if case == "directory":
+        with pytest.raises(ConfigError, match=f"{done}: is a directory"):
+            R.finished_report(done, "abc", lines.append)
+        with pytest.raises(ConfigError, match="is a directory"):
+            R.run(SMALL, tmp_path / "seed", progress=False, figures=False, log=lines.append)
+        assert sorted(p.name for p in (tmp_path / "seed").rglob("*")) == ["report", "results.json"]
+    else:
+        assert R.finished_report(done, "abc", lines.append) is None
+        assert lines == [f"run: {done} is not a readable report: computed again"]
+    done.unlink() if done.is_file() else done.rmdir()
+    done.write_text('{"report_identity": "abc", "table": []}')
+    assert R.finished_report(done, "abc") == {"report_identity": "abc", "table": []}
+    assert R.finished_report(done, "other") is None
