@@ -219,6 +219,28 @@ def test_rank_puts_trending_feature_above_noise(getkey):
     assert SEL.rank_features({"ffr_rms_n": feats["gain_m_a"]}, s, ones(u, t), measured_only=False)[0]["rank"] == 1
 
 
+def test_rank_features_pads_and_batches_without_changing_a_metric():
+    """The table's metrics, computed for every feature in one call on units and points padded to
+    powers of two, equal each feature's `feature_metrics` on its own (U, T) data to round-off, and
+    a feature that the PHM system may not measure or a shape mismatch is refused."""
+    rng = np.random.default_rng(3)
+    u, t = 5, 37  # neither a power of two
+    s = 100 * np.tile(np.linspace(0, 1, t) ** 1.3, (u, 1)) * rng.uniform(0.8, 1.2, (u, 1))
+    v = ones(u, t)
+    for k in range(u):
+        v[k, t - 2 * k:] = False
+    feats = {"gain_m_a": 1e-3 * (1 - 0.2 * s / 100) + 1e-6 * rng.normal(size=(u, t)),
+             "i_std_a": rng.normal(size=(u, t)).cumsum(1), "nb_i_a_1": rng.normal(size=(u, t))}
+    table = SEL.rank_features(feats, s, v)
+    for r in table:
+        m = SEL.feature_metrics(feats[r["feature"]], s, v)
+        for k in SEL.METRIC_NAMES:
+            assert r[k] == pytest.approx(float(m[k]), rel=1e-12, abs=1e-15, nan_ok=True), (r["feature"], k)
+        assert r["fitness"] == pytest.approx(float(SEL.fitness(m)), rel=1e-12)
+    with pytest.raises(ValueError, match="share one"):
+        SEL.rank_features({"gain_m_a": feats["gain_m_a"][:, :-1]}, s, v)
+
+
 def test_jit_matches_eager_and_bad_input():
     x = np.cumsum(np.random.default_rng(1).normal(size=(5, 40)), axis=1)
     v = ones(5, 40)

@@ -47,6 +47,7 @@ the PHM system of an aircraft cannot see (`MEASURABLE`).
 
 from __future__ import annotations
 
+import functools
 from typing import Mapping, Optional, Sequence
 
 import equinox as eqx
@@ -342,7 +343,21 @@ def feature_metrics(
     }
 
 
-_feature_metrics_jit = jax.jit(feature_metrics, static_argnames=("n_grid", "ends", "degree"))
+def _bucket(n: int, floor: int) -> int:
+    """The power of two ≥ ``n`` (and ≥ ``floor``): the padded size of an axis."""
+    return max(int(floor), 1 << max(0, int(n) - 1).bit_length())
+
+
+def _padded(a: np.ndarray, shape: tuple[int, int], fill) -> np.ndarray:
+    out = np.full(shape, fill, dtype=a.dtype)
+    out[: a.shape[0], : a.shape[1]] = a
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("n_grid", "ends", "degree"))
+def _metrics_of_features(xs, s, valid, *, n_grid: int, ends: int, degree: int):
+    """`feature_metrics` of every feature of ``xs`` ``(F, U, T)`` against one fault: ``{metric: (F,)}``."""
+    return jax.vmap(lambda x: feature_metrics(x, s, valid, n_grid=n_grid, ends=ends, degree=degree))(xs)
 
 
 def rank_features(
@@ -383,14 +398,29 @@ def rank_features(
     else:
         masks = {f: valid for f in faults}
     fitness(dict.fromkeys(FITNESS_TERMS, 0.0), weights)  # validates the weights once
+    # every feature in one call, units and points padded to powers of two with invalid points (which
+    # every metric masks): one compiled program serves every data set of the same bucket
+    xs = [np.asarray(x) for x in features.values()]
+    if any(x.ndim != 2 for x in xs):
+        bad = [n for n, x in zip(features, xs) if x.ndim != 2]
+        raise ValueError(f"features must be (U, T) series; {bad} are not 2-D")
+    dtype = np.result_type(*xs)
     table = []
     for fault, s in faults.items():
+        s, v = np.asarray(s), np.asarray(masks[fault], bool)
+        if s.ndim != 2 or v.shape != s.shape or any(x.shape != s.shape for x in xs):
+            raise ValueError(f"features, fault_size_pct and valid of {fault!r} must share one (U, T) shape, got "
+                             f"{sorted({x.shape for x in xs})}, {s.shape} and {v.shape}")
+        shape = (_bucket(s.shape[0], 4), _bucket(s.shape[1], 16))
+        xb = np.stack([_padded(x.astype(dtype), shape, 0) for x in xs])
+        m = _metrics_of_features(jnp.asarray(xb), jnp.asarray(_padded(s, shape, 0)), jnp.asarray(_padded(v, shape, False)),
+                                 n_grid=n_grid, ends=ends, degree=degree)
+        m = {k: np.asarray(a, float) for k, a in m.items()}
+        fit = np.asarray(fitness(m, weights), float)
         rows = []
-        for name, x in features.items():
-            m = _feature_metrics_jit(jnp.asarray(x), jnp.asarray(s), jnp.asarray(masks[fault]),
-                                     n_grid=n_grid, ends=ends, degree=degree)
-            row = {"fault": fault, "feature": name, **{k: float(m[k]) for k in METRIC_NAMES}}
-            row["fitness"] = float(fitness(m, weights))
+        for i, name in enumerate(features):
+            row = {"fault": fault, "feature": name, **{k: float(m[k][i]) for k in METRIC_NAMES}}
+            row["fitness"] = float(fit[i])
             rows.append(row)
         rows.sort(key=lambda r: (np.isnan(r["fitness"]), -np.nan_to_num(r["fitness"])))
         for i, r in enumerate(rows):
