@@ -55,6 +55,41 @@ def test_interpreter_matches_numpy():
     assert DG.tree_to_string(EXP_AFFINE, [2.0, 3.0, 0.5]) == "(2 + (3 * exp((0.5 * t))))"
 
 
+def test_fits_on_padded_points_equal_the_fits_on_the_data():
+    """Levenberg-Marquardt on points padded to a power of two (`padded_points`, the mask leaving the
+    padding out) gives the constants and MSE of the fit on the data alone, with trailing PAD tokens,
+    a spare constant and a deeper stack, all of which the compiled batch may add; a program that is
+    not finite at the padding (log of a negative time) is unaffected."""
+    rng = np.random.default_rng(5)
+    t = np.sort(rng.uniform(0.05, 1.0, 37))
+    y = 0.4 + 0.2 * np.exp(1.7 * t) + 0.01 * rng.normal(size=t.size)
+    trees = [EXP_AFFINE, ("add", C, ("mul", C, T)), ("mul", C, ("pow", T, C))]
+    progs = [DG.to_postfix(e) for e in trees]
+    n_len = max(len(q) for q in progs)
+    tok = np.full((3, n_len), DG.PAD, np.int32)
+    for i, q in enumerate(progs):
+        tok[i, : len(q)] = q
+    c0 = jnp.asarray(1.0 + 0.1 * rng.normal(size=(3, 2, 3)))
+    depth = max(DG.stack_depth(np.asarray(q)) for q in progs)
+    ref_c, ref_l = DG.fit_batch(jnp.asarray(tok), c0, jnp.asarray(t), jnp.asarray(y), jnp.asarray(30), depth)
+    sp, yp, w = DG.padded_points(t, y)
+    assert sp.shape == (64,) and w.sum() == 37 and np.all(sp[37:] == t[-1])
+    tok_p = np.concatenate([tok, np.full((3, 8 - n_len), DG.PAD, np.int32)], axis=1)
+    c0_p = jnp.concatenate([c0, jnp.zeros((3, 2, 1))], axis=2)
+    got_c, got_l = DG.fit_batch(jnp.asarray(tok_p), c0_p, jnp.asarray(sp), jnp.asarray(yp), jnp.asarray(30), depth + 2,
+                                jnp.asarray(w))
+    np.testing.assert_allclose(np.asarray(got_l), np.asarray(ref_l), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(got_c)[..., :3], np.asarray(ref_c), rtol=1e-7, atol=1e-10)
+    # padding where the program is not finite leaves the fit alone
+    sp_bad = np.where(w, sp, -1.0)
+    log_tok = jnp.asarray([DG.to_postfix(("mul", C, ("log", T))) + [DG.PAD]], jnp.int32)
+    a, la = DG.fit_batch(log_tok, jnp.ones((1, 1, 1)), jnp.asarray(t), jnp.asarray(y), jnp.asarray(20), 2)
+    b, lb = DG.fit_batch(log_tok, jnp.ones((1, 1, 1)), jnp.asarray(sp_bad), jnp.asarray(yp), jnp.asarray(20), 2,
+                         jnp.asarray(w))
+    assert np.isfinite(float(lb[0, 0])) and float(lb[0, 0]) == pytest.approx(float(la[0, 0]), rel=1e-9)
+    np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-7)
+
+
 def test_pareto_front_and_selection_by_hand():
     sizes = np.array([1, 3, 3, 5, 7, 9])
     losses = np.array([1.0, 0.2, 0.1, 0.09, 0.095, 0.089])

@@ -227,14 +227,17 @@ def evaluate_program(
 # ============================================================================================
 
 
-def _lm_fit(tokens, c0, s, y, n_iter: int, stack_depth: int):
-    """Levenberg–Marquardt on the squared residuals of one program; returns (consts, mse)."""
+def _lm_fit(tokens, c0, s, y, w, n_iter: int, stack_depth: int):
+    """Levenberg–Marquardt on the squared residuals of one program at the points where ``w`` holds;
+    returns (consts, mse over those points)."""
+    n = jnp.maximum(jnp.sum(w), 1).astype(s.dtype)
 
     def res(c):
-        return evaluate_program(tokens, c, s, stack_depth) - y
+        # a padded point's residual and its tangent are exact zeros, whatever the program gives there
+        return jnp.where(w, evaluate_program(tokens, c, s, stack_depth) - y, 0.0)
 
     def mse(r):
-        m = jnp.mean(r**2)
+        m = jnp.sum(r**2) / n
         return jnp.where(jnp.isfinite(m), m, jnp.inf)
 
     def res_aux(c):
@@ -264,12 +267,31 @@ def _lm_fit(tokens, c0, s, y, n_iter: int, stack_depth: int):
     return c, loss
 
 
+def bucket(n: int, floor: int = 16) -> int:
+    """The power of two ≥ ``n`` (and ≥ ``floor``): the padded length of an axis, so that data sets of
+    nearby sizes share one compiled program."""
+    return max(int(floor), 1 << max(0, int(n) - 1).bit_length())
+
+
+def padded_points(s, y, floor: int = 16):
+    """``(s, y, w)`` padded to `bucket` ``(T)`` points: the last point repeated (the programs stay as
+    finite there as at the data) and ``w`` ``(T_b,)`` True at the data only (NumPy)."""
+    s, y = np.asarray(s), np.asarray(y)
+    n = s.shape[0]
+    tb = bucket(n, floor)
+    w = np.arange(tb) < n
+    return np.concatenate([s, np.repeat(s[-1:], tb - n)]), np.concatenate([y, np.repeat(y[-1:], tb - n)]), w
+
+
 @eqx.filter_jit
-def fit_batch(tokens, c_init, s, y, n_iter, stack_depth: int):
+def fit_batch(tokens, c_init, s, y, n_iter, stack_depth: int, w=None):
     """Levenberg–Marquardt fits of P programs ``tokens`` ``(P, L)`` from R starts each, ``c_init``
-    ``(P, R, C)``, on the points ``(s, y)``: ``(constants (P, R, C), MSE (P, R))``."""
-    per_restart = jax.vmap(_lm_fit, in_axes=(None, 0, None, None, None, None))
-    return jax.vmap(per_restart, in_axes=(0, 0, None, None, None, None))(tokens, c_init, s, y, n_iter, stack_depth)
+    ``(P, R, C)``, on the points ``(s, y)`` ``(T,)`` where ``w`` ``(T,)`` holds (default all; a
+    `padded_points` mask): ``(constants (P, R, C), MSE (P, R))``."""
+    w = jnp.ones(s.shape, bool) if w is None else jnp.asarray(w, bool)
+    per_restart = jax.vmap(_lm_fit, in_axes=(None, 0, None, None, None, None, None))
+    return jax.vmap(per_restart, in_axes=(0, 0, None, None, None, None, None))(tokens, c_init, s, y, w, n_iter,
+                                                                               stack_depth)
 
 
 # ============================================================================================
@@ -392,8 +414,9 @@ def select_best(sizes: np.ndarray, losses: np.ndarray, tolerance: float = 1.5) -
     return idx, scores
 
 
-def _fit_all(tokens, c_init, s, y, n_iter, depth, batch_size):
-    """Fit every program from every start in vmapped batches; returns best (consts, mse) per program."""
+def _fit_all(tokens, c_init, s, y, w, n_iter, depth, batch_size):
+    """Fit every program from every start in vmapped batches on the points where ``w`` holds;
+    returns best (consts, mse) per program."""
     n_prog = tokens.shape[0]
     consts, losses = [], []
     for lo in range(0, n_prog, batch_size):
@@ -402,7 +425,7 @@ def _fit_all(tokens, c_init, s, y, n_iter, depth, batch_size):
         pad = batch_size - (hi - lo)
         tk = np.concatenate([tokens[lo:hi], np.repeat(tokens[lo:lo + 1], pad, 0)])
         ci = jnp.concatenate([c_init[lo:hi], jnp.repeat(c_init[lo:lo + 1], pad, 0)])
-        c, l = fit_batch(jnp.asarray(tk), ci, s, y, jnp.asarray(n_iter, jnp.int32), depth)
+        c, l = fit_batch(jnp.asarray(tk), ci, s, y, jnp.asarray(n_iter, jnp.int32), depth, w)
         consts.append(np.asarray(c)[: hi - lo])
         losses.append(np.asarray(l)[: hi - lo])
     consts = np.concatenate(consts)
@@ -468,8 +491,8 @@ def symbolic_regression(
     if t_scale == 0.0:
         raise ValueError("symbolic_regression needs a non-zero time range")
     dtype = jnp.result_type(float)
-    s = jnp.asarray(t / t_scale, dtype)
-    yj = jnp.asarray(y, dtype)
+    s, yp, w = padded_points(t / t_scale, y)
+    s, yj, w = jnp.asarray(s, dtype), jnp.asarray(yp, dtype), jnp.asarray(w)
 
     trees = _candidates(max_size, max_core_size, unary, binary)
     progs = [np.asarray(to_postfix(e), np.int32) for e in trees]
@@ -486,7 +509,7 @@ def symbolic_regression(
     if n_restarts < 2:
         raise ValueError(f"n_restarts must be >= 2, got {n_restarts}")
     c_init = jax.random.normal(k_screen, (len(progs), n_restarts, n_c), dtype).at[:, 0, :].set(1.0)
-    const, loss = _fit_all(tokens, c_init, s, yj, screen_iter, depth, batch_size)
+    const, loss = _fit_all(tokens, c_init, s, yj, w, screen_iter, depth, batch_size)
 
     # stage 2: refine the best few of each complexity
     sel = []
@@ -497,7 +520,7 @@ def symbolic_regression(
     sel = np.asarray(sel, int)
     c_ref = jax.random.normal(k_refine, (sel.size, n_restarts, n_c), dtype)
     c_ref = c_ref.at[:, 0, :].set(jnp.asarray(const[sel], dtype))
-    const_r, loss_r = _fit_all(tokens[sel], c_ref, s, yj, n_iter, depth, batch_size)
+    const_r, loss_r = _fit_all(tokens[sel], c_ref, s, yj, w, n_iter, depth, batch_size)
     better = loss_r < loss[sel]
     const[sel] = np.where(better[:, None], const_r, const[sel])
     loss[sel] = np.where(better, loss_r, loss[sel])

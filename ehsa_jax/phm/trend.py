@@ -142,14 +142,20 @@ def select_structure(fronts: Sequence, train: Sequence[Trajectory], key, n_iter:
                 seen.add(repr(m.tree))
                 cands.append(m)
     progs = [np.asarray(m.tokens, np.int32) for m in cands]
-    n_len = max(len(p) for p in progs)
-    n_c = max(1, max(int(m.consts.shape[0]) for m in cands))
-    tokens = np.full((len(cands), n_len), DG.PAD, np.int32)
-    c0 = np.zeros((len(cands), n_c))
+    # every axis padded to a power of two (trailing PAD tokens are no-ops, unused constants have
+    # zero Jacobian columns, padded candidates repeat the first and are dropped), so that the
+    # folds' refits share a few compiled programs
+    n_p = DG.bucket(len(cands), 16)
+    n_len = DG.bucket(max(len(p) for p in progs), 8)
+    n_c0 = max(1, max(int(m.consts.shape[0]) for m in cands))
+    n_c = DG.bucket(n_c0, 4)
+    tokens = np.full((n_p, n_len), DG.PAD, np.int32)
+    c0 = np.zeros((n_p, n_c))
     for i, (p, m) in enumerate(zip(progs, cands)):
         tokens[i, : len(p)] = p
         c0[i, : m.consts.shape[0]] = np.asarray(m.consts, float)
-    depth = max(DG.stack_depth(p) for p in progs)
+    tokens[len(cands):], c0[len(cands):] = tokens[0], c0[0]
+    depth = DG.bucket(max(DG.stack_depth(p) for p in progs), 4)
     dtype = default_float()
     if alignment == "end_of_life":
         data, t_scale, _ = eol_aligned(train)
@@ -160,12 +166,18 @@ def select_structure(fronts: Sequence, train: Sequence[Trajectory], key, n_iter:
     losses = np.zeros((len(train), len(cands)))
     for j, (tau, y) in enumerate(data):
         kp, kn = jax.random.split(jax.random.fold_in(key, j))
-        pert = 1.0 + 0.3 * np.asarray(jax.random.normal(kp, (len(cands), max(n_restarts - 1, 1), n_c), dtype))
-        fresh = np.asarray(jax.random.normal(kn, (len(cands), 1, n_c), dtype))
-        c_init = np.concatenate([c0[:, None, :], c0[:, None, :] * pert, fresh], axis=1)
-        c, l = DG.fit_batch(jnp.asarray(tokens), jnp.asarray(c_init, dtype), jnp.asarray(tau / t_scale, dtype),
-                             jnp.asarray(y, dtype), jnp.asarray(n_iter, jnp.int32), depth)
-        c, l = np.asarray(c, float), np.asarray(l, float)
+        # the starts drawn as for the unpadded candidates, so that the padding changes no number
+        starts = np.zeros((n_p, 1 + max(n_restarts - 1, 1) + 1, n_c))
+        pert = 1.0 + 0.3 * np.asarray(jax.random.normal(kp, (len(cands), max(n_restarts - 1, 1), n_c0), dtype))
+        fresh = np.asarray(jax.random.normal(kn, (len(cands), 1, n_c0), dtype))
+        real = c0[: len(cands), None, :n_c0]
+        starts[: len(cands), :, :n_c0] = np.concatenate([real, real * pert, fresh], axis=1)
+        starts[len(cands):] = starts[0]
+        c_init = starts
+        sp, yp, w = DG.padded_points(np.asarray(tau) / t_scale, np.asarray(y))
+        c, l = DG.fit_batch(jnp.asarray(tokens), jnp.asarray(c_init, dtype), jnp.asarray(sp, dtype),
+                             jnp.asarray(yp, dtype), jnp.asarray(n_iter, jnp.int32), depth, jnp.asarray(w))
+        c, l = np.asarray(c, float)[: len(cands)], np.asarray(l, float)[: len(cands)]
         l = np.where(np.isfinite(l), l, np.inf)
         best = np.argmin(l, axis=1)
         consts[j] = c[np.arange(len(cands)), best]
