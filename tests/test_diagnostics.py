@@ -430,6 +430,20 @@ def test_classifier_evidence_rises_and_beats_chance(getkey):
     np.testing.assert_allclose(np.asarray(jnp.sum(p, axis=1)), 1.0, rtol=1e-12)
 
 
+def test_classifier_refuses_labels_outside_its_classes_concrete_or_traced(getkey):
+    """Concrete labels are checked before the compiled fit (a ValueError naming the range and the bad
+    values); labels traced under a caller's jit still meet the guard inside it."""
+    _, x, y = _clusters(getkey(), n_per=5)
+    cfg = CLF.TrainConfig(width=2, depth=1, n_outer=1, n_inner=2)
+    bad = y.at[3].set(7)
+    with pytest.raises(ValueError, match=r"class labels y must lie in \[0, n_classes\) = \[0, 4\), got values \[7\]"):
+        CLF.fit(getkey(), x, bad, 4, config=cfg)
+    k = getkey()
+    with pytest.raises(Exception, match=r"class labels y must lie in \[0, n_classes\)"):
+        jax.block_until_ready(jax.jit(lambda yy: CLF.fit(k, x, yy, 4, config=cfg)[1].log_evidence)(bad))
+    assert jnp.all(jnp.isfinite(jax.jit(lambda yy: CLF.fit(k, x, yy, 4, config=cfg)[1].log_evidence)(y)))
+
+
 def test_evidence_terms_against_exact_hessian(getkey):
     # a depth-0 MLP is a linear softmax model: its Gauss-Newton Hessian is the exact Hessian of E_D
     _, x, y = _clusters(getkey(), n_per=10, n_features=3)

@@ -215,16 +215,26 @@ def fit(
     **Returns:** the trained classifier and its :class:`EvidenceHistory`.
     """
     # resolved before the jit: the class count is a static argument of the compiled fit
-    return _fit(key, x, y, len(CLASSES) if n_classes is None else n_classes, weights=weights, config=config)
+    n_classes = len(CLASSES) if n_classes is None else n_classes
+    # concrete labels are checked here, so the compiled fit holds no guard (a program with one is
+    # left out of the persistent compilation cache); traced labels are checked inside it
+    concrete = not isinstance(y, jax.core.Tracer)
+    if concrete:
+        yy = np.asarray(y)
+        if np.any((yy < 0) | (yy >= n_classes)):
+            raise ValueError(f"class labels y must lie in [0, n_classes) = [0, {n_classes}), got values "
+                             f"{sorted(set(yy[(yy < 0) | (yy >= n_classes)].tolist()))[:5]}")
+    return _fit(key, x, y, n_classes, weights=weights, config=config, checked=concrete)
 
 
 @eqx.filter_jit
-def _fit(key, x, y, n_classes: int, *, weights, config: TrainConfig):
+def _fit(key, x, y, n_classes: int, *, weights, config: TrainConfig, checked: bool = False):
     x = jnp.asarray(x)
     y = jnp.asarray(y).astype(jnp.int32)
     if x.ndim != 2 or y.shape != x.shape[:1]:
         raise ValueError(f"x must be (N, F) and y (N,), got shapes {x.shape} and {y.shape}")
-    y = eqx.error_if(y, jnp.any((y < 0) | (y >= n_classes)), "class labels y must lie in [0, n_classes)")
+    if not checked:
+        y = eqx.error_if(y, jnp.any((y < 0) | (y >= n_classes)), "class labels y must lie in [0, n_classes)")
     w = jnp.ones(x.shape[:1], x.dtype) if weights is None else jnp.asarray(weights, x.dtype)
     model = init_classifier(key, x, n_classes, weights=w, config=config)
     z = (x - model.shift[None, :]) / model.scale[None, :]
