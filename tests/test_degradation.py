@@ -55,6 +55,13 @@ def test_interpreter_matches_numpy():
     assert DG.tree_to_string(EXP_AFFINE, [2.0, 3.0, 0.5]) == "(2 + (3 * exp((0.5 * t))))"
 
 
+def test_bucket_is_the_least_power_of_two_above_the_length_and_the_floor():
+    from ehsa_jax.shapes import bucket
+
+    assert [bucket(n, 16) for n in (0, 1, 16, 17, 37, 64, 65)] == [16, 16, 16, 32, 64, 64, 128]
+    assert [bucket(n) for n in (0, 1, 2, 3, 5, 1024, 1025)] == [1, 1, 2, 4, 8, 1024, 2048]
+
+
 def test_fits_on_padded_points_equal_the_fits_on_the_data():
     """Levenberg-Marquardt on points padded to a power of two (`padded_points`, the mask leaving the
     padding out) gives the constants and MSE of the fit on the data alone, with trailing PAD tokens,

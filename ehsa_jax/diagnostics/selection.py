@@ -58,6 +58,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .. import features as _F
 from .. import io as _io
+from ..shapes import bucket
 from ..faults import onboard as _OB
 from ..faults.base import PCT_VARS
 
@@ -343,11 +344,6 @@ def feature_metrics(
     }
 
 
-def _bucket(n: int, floor: int) -> int:
-    """The power of two ≥ ``n`` (and ≥ ``floor``): the padded size of an axis."""
-    return max(int(floor), 1 << max(0, int(n) - 1).bit_length())
-
-
 def _padded(a: np.ndarray, shape: tuple[int, int], fill) -> np.ndarray:
     out = np.full(shape, fill, dtype=a.dtype)
     out[: a.shape[0], : a.shape[1]] = a
@@ -411,7 +407,7 @@ def rank_features(
         if s.ndim != 2 or v.shape != s.shape or any(x.shape != s.shape for x in xs):
             raise ValueError(f"features, fault_size_pct and valid of {fault!r} must share one (U, T) shape, got "
                              f"{sorted({x.shape for x in xs})}, {s.shape} and {v.shape}")
-        shape = (_bucket(s.shape[0], 4), _bucket(s.shape[1], 16))
+        shape = (bucket(s.shape[0], 4), bucket(s.shape[1], 16))
         xb = np.stack([_padded(x.astype(dtype), shape, 0) for x in xs])
         m = _metrics_of_features(jnp.asarray(xb), jnp.asarray(_padded(s, shape, 0)), jnp.asarray(_padded(v, shape, False)),
                                  n_grid=n_grid, ends=ends, degree=degree)

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
+from ..shapes import bucket
 from .rls import RLSState as RLSState
 from .rls import WindowedRLS as WindowedRLS
 
@@ -265,12 +266,6 @@ def _lm_fit(tokens, c0, s, y, w, n_iter: int, stack_depth: int):
     # n_iter is traced (a while loop), so screening and refinement share one compilation
     c, _, loss = jax.lax.fori_loop(0, n_iter, lambda i, carry: body(carry, None)[0], (c0, jnp.asarray(1e-2, s.dtype), loss0))
     return c, loss
-
-
-def bucket(n: int, floor: int = 16) -> int:
-    """The power of two ≥ ``n`` (and ≥ ``floor``): the padded length of an axis, so that data sets of
-    nearby sizes share one compiled program."""
-    return max(int(floor), 1 << max(0, int(n) - 1).bit_length())
 
 
 def padded_points(s, y, floor: int = 16):

@@ -67,6 +67,7 @@ from ..prognosis.noise import default_float
 from ..prognosis.particle_filter import SIRParticleFilter
 from ..prognosis.resampling import get_resampler
 from ..prognosis.rul import HazardZone
+from ..shapes import bucket
 from . import degradation as DG
 from . import paper_kernels as K
 from .forecast import CaseResult, MetricConfig, RULForecast, aggregate, score_forecast
@@ -282,7 +283,7 @@ class PaperChain(AbstractPrognoser):
         life = max(float(tr.t_eol_fh) - reference_time(tr) for tr in train)
         n_steps = int(math.ceil(c.horizon_factor * life / dt))
         # a power of two: the jitted kernels compile once per shape, and units differ in their horizons
-        n_steps = min(c.max_pred_steps, 2 ** int(math.ceil(math.log2(max(n_steps, 64)))))
+        n_steps = min(c.max_pred_steps, bucket(n_steps, 64))
         fit = PaperChainFit(zone=zone, family=family, jstats=jstats, spacing=spacing, dt=dt, n_steps=n_steps)
         if family == "jump":
             return fit

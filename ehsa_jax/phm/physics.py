@@ -51,6 +51,7 @@ from ..faults import registry
 from ..faults.config import default_constants
 from ..prognosis.noise import default_float
 from ..prognosis.resampling import systematic
+from ..shapes import bucket
 from .forecast import RULForecast
 from .lives import Trajectory, UnitStream, check_trajectory
 from .stages import AbstractPrognoser
@@ -265,10 +266,10 @@ class PhysicsPrognoser(AbstractPrognoser):
         dtype = default_float()
         # static sizes rounded up to powers of two: one compilation serves units of similar lengths
         span = int(pos[-1] - pos[0]) + 1
-        n_fl = _pow2(span, 64)
-        n_rows = _pow2(rows.size, 16)
+        n_fl = bucket(span, 64)
+        n_rows = bucket(rows.size, 16)
         air = np.asarray(log.air_h, float)
-        n_tab = _pow2(int(pos[0]) + n_fl, 64)
+        n_tab = bucket(int(pos[0]) + n_fl, 64)
         # the flights the kernels read: the filter's up to pos[0] + n_fl, the predictions' before their rows
         m = min(rt.table.shape[0], n_tab)
         table = np.zeros((n_tab, rt.table.shape[1]))
@@ -303,10 +304,6 @@ class PhysicsPrognoser(AbstractPrognoser):
                            samples=rul, weights=w, mean=rul.mean(axis=1), median=q[1], lower=q[0], upper=q[2],
                            censored=cens, theta=np.stack([s_mean, th_mean], axis=1), hazard=(hy, hy),
                            sigma_y=float(f.sigma_y))
-
-
-def _pow2(n: int, least: int) -> int:
-    return 1 << max(int(math.log2(least)), int(math.ceil(math.log2(max(n, 1)))))
 
 
 class _State(NamedTuple):

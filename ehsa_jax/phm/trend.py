@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..prognosis.noise import default_float
+from ..shapes import bucket
 from . import degradation as DG
 from .lives import Trajectory, aligned, can_train, eol_aligned
 
@@ -145,17 +146,17 @@ def select_structure(fronts: Sequence, train: Sequence[Trajectory], key, n_iter:
     # every axis padded to a power of two (trailing PAD tokens are no-ops, unused constants have
     # zero Jacobian columns, padded candidates repeat the first and are dropped), so that the
     # folds' refits share a few compiled programs
-    n_p = DG.bucket(len(cands), 16)
-    n_len = DG.bucket(max(len(p) for p in progs), 8)
+    n_p = bucket(len(cands), 16)
+    n_len = bucket(max(len(p) for p in progs), 8)
     n_c0 = max(1, max(int(m.consts.shape[0]) for m in cands))
-    n_c = DG.bucket(n_c0, 4)
+    n_c = bucket(n_c0, 4)
     tokens = np.full((n_p, n_len), DG.PAD, np.int32)
     c0 = np.zeros((n_p, n_c))
     for i, (p, m) in enumerate(zip(progs, cands)):
         tokens[i, : len(p)] = p
         c0[i, : m.consts.shape[0]] = np.asarray(m.consts, float)
     tokens[len(cands):], c0[len(cands):] = tokens[0], c0[0]
-    depth = DG.bucket(max(DG.stack_depth(p) for p in progs), 4)
+    depth = bucket(max(DG.stack_depth(p) for p in progs), 4)
     dtype = default_float()
     if alignment == "end_of_life":
         data, t_scale, _ = eol_aligned(train)
