@@ -5,7 +5,8 @@ A unit under test is the nominal pair whose actuator 1 (and the rig's oil) have 
 ground truth: `generate` writes them to a separate JSON file, never into the rig file that the
 calibrator reads.
 
-**Rig tests** (`RIG_TESTS`, docs/model.md §4; all of one length so that a unit is one batch):
+**Rig tests** (`ehsa_jax.rig_tests`: kinds, waveforms, the rig's limits, test files). The
+hand-made set `RIG_TESTS` (docs/model.md §4), all of the rig's ``duration``:
 
 | name | loop | what | mainly informs |
 |---|---|---|---|
@@ -18,18 +19,24 @@ calibrator reads.
 | ``flow_gain`` | open | current sine ±4 mA at 1.5 Hz, rod free | spool LVT vs current (flow-gain proxy), Q/i |
 | ``pressure_gain`` | open | current ramp ±5 % rated, surface blocked | blocked Δp vs current (pressure gain), null bias, clearance, leakage |
 
+A designed set (`ehsa_jax.calibration.design`, ``ehsa-jax rig --design``) is a test file whose
+tests carry their own durations.
+
 The rig records what a rig can measure: the sampled, noisy, quantized signals of both actuators
 ``lvdt`` [m], ``spool_lvt`` [m], ``dp`` [Pa] and ``coil_current`` of the active lane [A], each
 ``(n_tests, T, 2)``, plus optional outliers (spikes). The generator runs with ``solver="rk4"``
-by default, and with the converters and the noise inside the loop, effects that the
-calibration model (Heun, ideal converters) lacks, so that the fit is not a self-fit.
+by default, and with the converters and the noise inside the loop; the calibrator models both
+(`ehsa_jax.calibration.likelihood`) but integrates with Heun, so the fit is not a self-fit.
 
 **Rig file** (``.npz``, `save_rig` / `load_rig`): arrays ``lvdt``, ``spool_lvt``, ``dp``,
 ``coil_current`` ``(n_tests, T, 2)`` float; ``x_cmd`` ``(n_tests, T)`` [m]; ``current``
 ``(n_tests, T, 2)`` [A] (open-loop tests; zeros otherwise); ``open_loop`` ``(n_tests,)`` bool;
-``active`` ``(n_tests,)`` int (0 or 1); ``k_load`` ``(n_tests,)`` [N/m]; ``meta`` a JSON string
-(``format``, ``tests``, ``rate_hz``, ``sigma`` per channel, ``config``, ``unit``, generation
-settings). The truth is ``<stem>.truth.json``: ``{"params": {name: value}, ...}``.
+``active`` ``(n_tests,)`` int (0 or 1); ``k_load`` ``(n_tests,)`` [N/m]; ``length``
+``(n_tests,)`` int, the ticks recorded by each test (T is the longest; every array holds zeros
+past a test's length; absent: every test has T); ``meta`` a JSON string (``format``, ``tests``, ``rate_hz``, ``sigma`` per
+channel, ``config``, ``unit``, ``test_defs`` the test definitions, generation settings). Format
+``ehsa_jax.rig/2``; files of format ``ehsa_jax.rig/1`` (no ``length``: every test of length T)
+are read too. The truth is ``<stem>.truth.json``: ``{"params": {name: value}, ...}``.
 `load_rig` checks every key, dtype, shape and value and raises `RigFileError` naming the
 offending entry.
 """
@@ -54,12 +61,23 @@ from . import paths as PP
 from . import tolerances as TL
 from .config import nominal
 from .inputs import PairInputs, constant_inputs
+from .rig_tests import K_BLOCKED as K_BLOCKED
+from .rig_tests import LIMITS as LIMITS
+from .rig_tests import RATED as RATED
+from .rig_tests import RIG_TESTS as RIG_TESTS
+from .rig_tests import T_START as T_START
+from .rig_tests import TEST_NAMES as TEST_NAMES
+from .rig_tests import RigLimits as RigLimits
+from .rig_tests import RigTest as RigTest
+from .rig_tests import RigTestError as RigTestError
+from .rig_tests import check_set, test_table
+from .rig_tests import load_tests as load_tests
+from .rig_tests import test_signals as test_signals
 from .simulate import DT, simulate_batch
 
-FORMAT = "ehsa_jax.rig/1"
+FORMAT = "ehsa_jax.rig/2"
+FORMATS = ("ehsa_jax.rig/1", FORMAT)  # formats load_rig reads
 CHANNELS: tuple[str, ...] = ("lvdt", "spool_lvt", "dp", "coil_current")
-RATED = 8.0e-3  # A, rated servo current (docs/model.md §0)
-K_BLOCKED = 1.0e10  # N/m, load stiffness that blocks the surface (stall / blocked-port tests)
 
 
 class RigFileError(ValueError):
@@ -140,60 +158,7 @@ def apply_values(params: P.PairParams, values: dict[str, float]) -> P.PairParams
 
 
 # ------------------------------------------------------------------------------------------
-# Rig tests
-
-
-@dataclass(frozen=True)
-class RigTest:
-    """One rig test: a closed-loop command or an open-loop current on actuator 1."""
-
-    name: str
-    open_loop: bool
-    active: int  # index of the active actuator
-    kind: str  # "sine", "step", "chirp", "current_sine", "current_ramp"
-    amplitude: float  # m (closed loop) or A (open loop)
-    freq: float = 2.0  # Hz (sine), start frequency (chirp)
-    freq_end: float = 15.0  # Hz, chirp end frequency
-    k_load: float = 0.0  # N/m
-
-
-RIG_TESTS: tuple[RigTest, ...] = (
-    RigTest("sine_small", False, 0, "sine", 2.0e-3),
-    RigTest("sine_large", False, 0, "sine", 30.0e-3),
-    RigTest("step_small", False, 0, "step", 1.0e-3),
-    RigTest("step_large", False, 0, "step", 20.0e-3),
-    RigTest("chirp", False, 0, "chirp", 1.0e-3, 1.0, 15.0),
-    RigTest("standby_sine", False, 1, "sine", 10.0e-3),
-    RigTest("flow_gain", True, 0, "current_sine", 0.5 * RATED, 1.5),
-    RigTest("pressure_gain", True, 0, "current_ramp", 0.05 * RATED, k_load=K_BLOCKED),
-)
-TEST_NAMES: tuple[str, ...] = tuple(t.name for t in RIG_TESTS)
-T_START = 0.05  # s, the commands start after this (the pair settles at rest first)
-
-
-def test_signals(test: RigTest, n_ticks: int, rate_hz: float):
-    """``(x_cmd (T,), current (T, 2))`` of a rig test, as numpy float64 arrays [m], [A]."""
-    t = np.arange(n_ticks) / rate_hz
-    on = t >= T_START
-    tau = np.maximum(t - T_START, 0.0)
-    x = np.zeros(n_ticks)
-    cur = np.zeros((n_ticks, 2))
-    if test.kind == "sine":
-        x = np.where(on, test.amplitude * np.sin(2 * np.pi * test.freq * tau), 0.0)
-    elif test.kind == "step":
-        x = np.where(on, test.amplitude, 0.0)
-    elif test.kind == "chirp":
-        dur = max(t[-1] - T_START, 1e-9)
-        phase = 2 * np.pi * (test.freq * tau + 0.5 * (test.freq_end - test.freq) / dur * tau**2)
-        x = np.where(on, test.amplitude * np.sin(phase), 0.0)
-    elif test.kind == "current_sine":
-        cur[:, test.active] = np.where(on, test.amplitude * np.sin(2 * np.pi * test.freq * tau), 0.0)
-    elif test.kind == "current_ramp":
-        dur = max(t[-1] - T_START, 1e-9)
-        cur[:, test.active] = np.where(on, test.amplitude * (2.0 * tau / dur - 1.0), -test.amplitude)
-    else:
-        raise ValueError(f"unknown rig test kind {test.kind!r}")
-    return x, cur
+# Rig tests: `ehsa_jax.rig_tests` (kinds, waveforms, limits, the hand-made set, test files).
 
 
 @dataclass(frozen=True)
@@ -204,6 +169,7 @@ class RigData:
     - ``x_cmd`` ``(n_tests, T)`` [m], ``current`` ``(n_tests, T, 2)`` [A], ``open_loop`` ``(n_tests,)``,
       ``active`` ``(n_tests,)``, ``k_load`` ``(n_tests,)`` [N/m]: the test definitions.
     - ``meta``: dict (``tests``, ``rate_hz``, ``sigma`` per channel, ``config``, ``unit``, ...).
+    - ``length``: ``(n_tests,)`` ticks recorded by each test, or None when every test has all T.
     """
 
     signals: dict[str, np.ndarray]
@@ -213,6 +179,7 @@ class RigData:
     active: np.ndarray
     k_load: np.ndarray
     meta: dict[str, Any]
+    length: np.ndarray | None = None
 
     @property
     def n_tests(self) -> int:
@@ -221,6 +188,18 @@ class RigData:
     @property
     def n_ticks(self) -> int:
         return self.x_cmd.shape[1]
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Ticks recorded by each test, ``(n_tests,)`` int."""
+        if self.length is None:
+            return np.full(self.n_tests, self.n_ticks, np.int64)
+        return np.asarray(self.length, np.int64)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """``(n_tests, T)`` bool: the recorded ticks of each test."""
+        return np.arange(self.n_ticks)[None, :] < self.lengths[:, None]
 
     @property
     def tests(self) -> list[str]:
@@ -234,14 +213,18 @@ class RigData:
                 raise ValueError(f"unknown rig test {n!r}; this file has {self.tests}")
             idx.append(self.tests.index(n))
         idx = np.asarray(idx)
+        meta = {**self.meta, "tests": [self.tests[i] for i in idx]}
+        if "test_defs" in meta:
+            meta["test_defs"] = [self.meta["test_defs"][i] for i in idx]
         return RigData({k: v[idx] for k, v in self.signals.items()}, self.x_cmd[idx], self.current[idx],
-                       self.open_loop[idx], self.active[idx], self.k_load[idx],
-                       {**self.meta, "tests": [self.tests[i] for i in idx]})
+                       self.open_loop[idx], self.active[idx], self.k_load[idx], meta,
+                       None if self.length is None else self.lengths[idx])
 
     def truncate(self, n_ticks: int) -> "RigData":
         """The first ``n_ticks`` ticks of every test."""
         return RigData({k: v[:, :n_ticks] for k, v in self.signals.items()}, self.x_cmd[:, :n_ticks],
-                       self.current[:, :n_ticks], self.open_loop, self.active, self.k_load, dict(self.meta))
+                       self.current[:, :n_ticks], self.open_loop, self.active, self.k_load, dict(self.meta),
+                       None if self.length is None else np.minimum(self.lengths, n_ticks))
 
 
 def sensor_sigma(params: P.PairParams) -> dict[str, float]:
@@ -271,13 +254,16 @@ def simulate_rig(params: P.PairParams, key, *, duration_s: float = 0.6, tests: S
                  outlier_sigma: float = 20.0, config: str = "configs/nominal.toml", unit: str = "") -> RigData:
     """Run the rig tests on a pair with the full simulator (noise, ADC/DAC, ``solver``) and record.
 
-    Closed- and open-loop tests run as one `simulate_batch` call (``open_loop`` mask). Outliers: each sample is
-    replaced, with probability ``outlier_rate``, by itself plus ``outlier_sigma`` channel sigmas
-    of random sign (spikes, the robust loss is there for them).
+    Closed- and open-loop tests run as one `simulate_batch` call (``open_loop`` mask), each for
+    its own duration (``duration_s`` for tests without one); the batch runs for the longest and
+    every array is zero past a test's length. Outliers: each sample is replaced, with probability
+    ``outlier_rate``, by itself plus ``outlier_sigma`` channel sigmas of random sign (spikes, the
+    robust loss is there for them).
     """
     rate = float(params.controller.rate_hz)
-    n = round(duration_s * rate)
-    defs = [test_signals(t, n, rate) for t in tests]
+    lengths = np.array([round(t.length(duration_s) * rate) for t in tests], np.int64)
+    n = int(lengths.max())
+    defs = [test_signals(t, n, rate, t.length(duration_s)) for t in tests]
     x_cmd = np.stack([d[0] for d in defs])
     current = np.stack([d[1] for d in defs])
     open_loop = np.array([t.open_loop for t in tests])
@@ -298,10 +284,14 @@ def simulate_rig(params: P.PairParams, key, *, duration_s: float = 0.6, tests: S
             m = np.asarray(jr.uniform(hit, out[c].shape)) < outlier_rate
             s = np.where(np.asarray(jr.bernoulli(sign, 0.5, out[c].shape)), 1.0, -1.0)
             out[c] = np.where(m, out[c] + outlier_sigma * sigma[c] * s, out[c])
+    valid = np.arange(n)[None, :] < lengths[:, None]
+    out = {c: np.where(valid[:, :, None], v, 0.0) for c, v in out.items()}
+    x_cmd = np.where(valid, x_cmd, 0.0)
+    current = np.where(valid[:, :, None], current, 0.0)
     meta = dict(format=FORMAT, tests=[t.name for t in tests], rate_hz=rate, duration_s=duration_s,
                 sigma=sigma, config=str(config), unit=unit, solver=solver, dt=dt, outlier_rate=outlier_rate,
-                channels=list(CHANNELS))
-    return RigData(out, x_cmd, current, open_loop, active, k_load, meta)
+                channels=list(CHANNELS), test_defs=[test_table(t) for t in tests])
+    return RigData(out, x_cmd, current, open_loop, active, k_load, meta, lengths)
 
 
 def generate(key, out_path: str | Path, *, names: Sequence[str] = DEFAULT_PARAMS, base: P.PairParams | None = None,
@@ -314,12 +304,14 @@ def generate(key, out_path: str | Path, *, names: Sequence[str] = DEFAULT_PARAMS
     - ``base``: the pair the unit departs from (default the nominal pair, float64).
     - ``extra``: values set on the unit besides the drawn ones (effects the calibrator does not
       fit, e.g. ``{"actuator[0].spool.b_v": 0.3}``); stored in the truth file.
-    - ``kw``: passed to `simulate_rig` (``duration_s``, ``solver``, ``outlier_rate`` ...).
+    - ``kw``: passed to `simulate_rig` (``duration_s``, ``tests``, ``solver``, ``outlier_rate`` ...);
+      ``limits`` (a `RigLimits`) the tests are checked against first (`ehsa_jax.rig_tests.check_set`).
 
     **Returns:** ``(rig_data, truth)``; files ``out_path`` and ``<stem>.truth.json``.
     """
     k_unit, k_rig = jr.split(key)
     base = base if base is not None else nominal(jnp.float64)
+    check_set(tuple(kw.get("tests", RIG_TESTS)), kw.get("duration_s", 0.6), kw.pop("limits", LIMITS))
     truth = draw_unit(k_unit, names)
     unit = apply_values(base, {**truth, **(extra or {})})
     out_path = Path(out_path)
@@ -344,7 +336,8 @@ def save_rig(path: str | Path, data: RigData) -> None:
         np.savez(f, **{c: np.asarray(data.signals[c], np.float64) for c in CHANNELS},
                  x_cmd=np.asarray(data.x_cmd, np.float64), current=np.asarray(data.current, np.float64),
                  open_loop=np.asarray(data.open_loop, bool), active=np.asarray(data.active, np.int64),
-                 k_load=np.asarray(data.k_load, np.float64), meta=np.asarray(json.dumps(data.meta)))
+                 k_load=np.asarray(data.k_load, np.float64), length=data.lengths,
+                 meta=np.asarray(json.dumps({**data.meta, "format": FORMAT})))
 
 
 def load_rig(path: str | Path) -> RigData:
@@ -378,8 +371,8 @@ def load_rig(path: str | Path) -> RigData:
         fail(f"'meta' is not a JSON string ({err})")
     if not isinstance(meta, dict):
         fail("'meta' must be a JSON object")
-    if meta.get("format") != FORMAT:
-        fail(f"meta.format = {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("format") not in FORMATS:
+        fail(f"meta.format = {meta.get('format')!r}, expected one of {list(FORMATS)}")
     for k in ("tests", "rate_hz", "sigma"):
         if k not in meta:
             fail(f"meta has no {k!r}")
@@ -420,9 +413,17 @@ def load_rig(path: str | Path) -> RigData:
     rate = meta["rate_hz"]
     if not (isinstance(rate, (int, float)) and rate > 0):
         fail(f"meta.rate_hz = {rate!r} must be a positive number")
+    length = None
+    if "length" in arrays:
+        length = arrays["length"]
+        if length.shape != (n_tests,) or not np.issubdtype(length.dtype, np.integer):
+            fail(f"'length' must be an int array ({n_tests},), got {length.dtype} {length.shape}")
+        if (length < 10).any() or (length > n_ticks).any():
+            fail(f"'length' = {length.tolist()} must lie in [10, {n_ticks}] ticks")
+        length = length.astype(np.int64)
     signals = {c: arrays[c].astype(np.float64) for c in CHANNELS}
     return RigData(signals, x_cmd.astype(np.float64), arrays["current"].astype(np.float64), arrays["open_loop"],
-                   arrays["active"].astype(np.int64), arrays["k_load"].astype(np.float64), meta)
+                   arrays["active"].astype(np.int64), arrays["k_load"].astype(np.float64), meta, length)
 
 
 def load_truth(rig_path: str | Path) -> dict[str, float] | None:

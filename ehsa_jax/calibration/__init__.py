@@ -1,7 +1,8 @@
 r"""Parameter identification from rig data: gradient fit, identifiability and a Bayesian posterior.
 
 Modules: `space` (bijectors and priors), `problem` (the rig tests through the simulator, residuals,
-robust loss), `fit` (Levenberg-Marquardt, adam), `posterior` (identifiability, NUTS),
+robust loss), `likelihood` (the expected trajectory of the noisy loop and its covariance),
+`fit` (Levenberg-Marquardt, adam), `posterior` (identifiability, NUTS on the linearised model),
 `discrepancy` (model error from reference units).
 
 **Calibration model.** `model_signals` replays the rig tests of `ehsa_jax.rig` through the
@@ -63,6 +64,14 @@ from .problem import model_signals as model_signals
 from .problem import Problem as Problem
 from .problem import make_problem as make_problem
 from .problem import with_space as with_space
+from .problem import with_noise as with_noise
+from .problem import jacobian as jacobian
+from .problem import realisations as realisations
+from .likelihood import NoiseModel as NoiseModel
+from .likelihood import dithered as dithered
+from .likelihood import whiten as whiten
+from .likelihood import fit_noise_model as fit_noise_model
+from .likelihood import estimate as estimate_noise
 from .problem import rescale as rescale
 from .problem import params_at as params_at
 from .problem import residuals as residuals
@@ -76,6 +85,7 @@ from .fit import FitResult as FitResult
 from .fit import lm_step as lm_step
 from .fit import start_points as start_points
 from .fit import fit as fit
+from .fit import LIKELIHOODS as LIKELIHOODS
 from .posterior import FLAG_CORR as FLAG_CORR
 from .posterior import FLAG_EDGE as FLAG_EDGE
 from .posterior import FLAG_SHRINK as FLAG_SHRINK

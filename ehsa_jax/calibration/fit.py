@@ -1,4 +1,5 @@
-"""Optimisers: vmapped multi-start Levenberg-Marquardt (forward-mode Jacobian), optional adam phase."""
+"""Optimisers: multi-start Levenberg-Marquardt (forward-mode Jacobian), optional adam phase, and the
+passes that re-estimate the rig's likelihood at the estimate."""
 
 from __future__ import annotations
 
@@ -11,8 +12,12 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
-from .problem import Problem, batch_loss, irls_weights, loss, rescale, residuals, rho
+from . import likelihood as LK
+from .problem import Problem, batch_loss, irls_weights, jacobian, loss, rescale, residuals, rho, with_noise
 from .space import Space, prior_residuals, to_physical, to_unconstrained
+
+LIKELIHOODS = ("mc", "ideal")
+MAX_STEP = 1.5  # largest change of any unconstrained coordinate in one LM step
 
 
 class FitResult(NamedTuple):
@@ -40,22 +45,24 @@ def _lm_one(prob: Problem, z, lam):
     def total(r):
         return jnp.sum(rho(prob, r[:n_data])) + 0.5 * jnp.sum(r[n_data:] ** 2)
 
-    r = res_all(z)
-    jac = jax.jacfwd(res_all)(z)
+    r, jac = jacobian(res_all, z)
     w = jnp.concatenate([irls_weights(prob, r[:n_data]), jnp.ones((r.shape[0] - n_data,), r.dtype)])
     jw = jac * w[:, None]
     h = jac.T @ jw
     g = jw.T @ r
     f0 = total(r)
-    # Three damping levels tried in the same pass (one batched forward evaluation).
+    # Three damping levels tried in the same pass.
     lams = lam * jnp.asarray([0.1, 1.0, 10.0], z.dtype)
     diag = jnp.diag(h) + 1e-12
 
     def trial(lv):
-        return z - jnp.linalg.solve(h + lv * jnp.diag(diag), g)
+        # A step is at most `MAX_STEP` in z: a longer Gauss-Newton step lands in the flat tail of a
+        # parameter's sigmoid, where its Jacobian vanishes and no later step brings it back.
+        dz = jnp.linalg.solve(h + lv * jnp.diag(diag), g)
+        return z - dz * jnp.minimum(1.0, MAX_STEP / jnp.maximum(jnp.max(jnp.abs(dz)), 1e-300))
 
     zs = jax.vmap(trial)(lams)
-    fs = jax.vmap(lambda q: total(res_all(q)))(zs)
+    fs = jax.lax.map(lambda q: total(res_all(q)), zs)
     fs = jnp.where(jnp.isfinite(fs), fs, jnp.inf)
     k = jnp.argmin(fs)
     better = fs[k] < f0
@@ -66,8 +73,11 @@ def _lm_one(prob: Problem, z, lam):
 
 @eqx.filter_jit
 def lm_step(prob: Problem, z, lam):
-    """A Levenberg-Marquardt iteration for a batch of starts: ``z (S, n), lam (S,) -> (z, lam, objective)``."""
-    return jax.vmap(lambda q, lv: _lm_one(prob, q, lv))(z, lam)
+    """A Levenberg-Marquardt iteration for a batch of starts: ``z (S, n), lam (S,) -> (z, lam, objective)``.
+
+    The starts run one after the other (`jax.lax.map`; see `ehsa_jax.calibration.problem.jacobian`).
+    """
+    return jax.lax.map(lambda a: _lm_one(prob, *a), (z, lam))
 
 
 def start_points(space: Space, key, n_starts: int, spread: float = 1.0):
@@ -86,30 +96,37 @@ def start_points(space: Space, key, n_starts: int, spread: float = 1.0):
 
 
 def fit(prob: Problem, key=None, *, z0=None, n_starts: int = 2, adam_steps: int = 0, adam_lr: float = 0.3,
-        lm_iters: int = 12, tol: float = 1e-7, rescale_groups: bool = True, progress: Callable[[str], None] | None = None) -> FitResult:
-    r"""Fit the calibrated parameters: optional adam phase, then Levenberg-Marquardt; starts vmapped.
+        lm_iters: int = 12, tol: float = 1e-7, likelihood: str = "mc", n_mc: int = LK.N_MC, noise_passes: int = 3,
+        rescale_groups: bool = True, progress: Callable[[str], None] | None = None) -> FitResult:
+    r"""Fit the calibrated parameters: optional adam phase, then Levenberg-Marquardt passes.
 
     **Arguments:**
     - ``prob``: the `Problem`.
-    - ``key``: PRNG key for the random starts (needed if ``n_starts > 1`` and no ``z0``).
+    - ``key``: PRNG key for the random starts and the Monte Carlo likelihood.
     - ``z0``: explicit starts ``(S, n)`` in unconstrained space (overrides ``n_starts``).
     - ``adam_steps``, ``adam_lr``: optax adam with a cosine-decay schedule on the reverse-mode
       gradient of the objective (per-tick `jax.checkpoint`); 0 skips it.
-    - ``lm_iters``: Levenberg-Marquardt iterations per pass (Jacobian by `jax.jacfwd`); a pass
-      stops early when the relative decrease of every start falls below ``tol``.
-    - ``rescale_groups``: after a first pass, set the residual scale of each (test, actuator,
-      channel) group from its residuals (`rescale`) and run a second pass: a feasible
-      weighted least squares, so that channels dominated by loop noise do not drown the others.
+    - ``lm_iters``: Levenberg-Marquardt iterations per pass (Jacobian in forward mode,
+      `ehsa_jax.calibration.problem.jacobian`); a pass stops early when the relative decrease of
+      every start falls below ``tol``. All starts run through every pass.
+    - ``likelihood``: ``"mc"`` (default): ``noise_passes`` passes on the rig's likelihood
+      (`ehsa_jax.calibration.likelihood`) with ``n_mc`` realisations, re-estimated before each pass
+      at the best point so far (the first at the best start). ``"ideal"``: the
+      noise-free model with independent residuals; with ``rescale_groups`` a second pass with the
+      residual scale of each (test, actuator, channel) group set from the first (`rescale`).
 
-    **Returns:** a `FitResult` (the best start).
+    **Returns:** a `FitResult` (the best start; ``problem`` holds the likelihood of the last pass).
     """
     import optax
 
+    if likelihood not in LIKELIHOODS:
+        raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {likelihood!r}")
     t_start = time.time()
+    if key is None and (likelihood == "mc" or (z0 is None and n_starts > 1)):
+        raise ValueError("fit: a key is needed for random starts and for the Monte Carlo likelihood")
+    k_start, k_noise = jr.split(key) if key is not None else (None, None)
     if z0 is None:
-        if n_starts > 1 and key is None:
-            raise ValueError("fit: a key is needed for n_starts > 1")
-        z = start_points(prob.space, key, n_starts)
+        z = start_points(prob.space, k_start, n_starts)
     else:
         z = jnp.atleast_2d(jnp.asarray(z0))
     z = z.astype(prob.base.dtype)
@@ -141,12 +158,26 @@ def fit(prob: Problem, key=None, *, z0=None, n_starts: int = 2, adam_steps: int 
             n_grad += 1
             if progress:
                 progress(f"adam {k}: loss {history[-1]:.6g}")
-    passes = [prob] if not rescale_groups else [prob, None]
-    for k_pass in range(len(passes)):
-        if passes[k_pass] is None:
-            # Second pass: residual scales per (test, actuator, channel) from the first fit.
-            f_now = np.asarray(batch_loss(prob, z))
-            prob = rescale(prob, z[int(np.argmin(f_now))])
+    if likelihood == "mc":
+        if noise_passes < 1:
+            raise ValueError(f"noise_passes = {noise_passes} must be >= 1 for the Monte Carlo likelihood")
+        n_pass = noise_passes
+        keys = jr.split(k_noise, noise_passes)
+    else:
+        n_pass = 2 if rescale_groups else 1
+    for k_pass in range(n_pass):
+        if likelihood == "mc":
+            # Each pass re-estimates the likelihood at the best point so far (the first at the best
+            # start): a first pass on the noise-free model would carry its bias (parameters pushed
+            # onto a box edge, where the bijector is flat and no later pass can pull them back).
+            best = int(np.argmin(np.asarray(batch_loss(prob, z)))) if n_s > 1 else 0
+            t0 = time.time()
+            prob = with_noise(prob, LK.estimate(prob, z[best], keys[k_pass], n_mc=n_mc))
+            if progress:
+                progress(f"likelihood at the estimate: {n_mc} realisations, VAR orders "
+                         f"{np.asarray(prob.noise.order).tolist()} ({time.time() - t0:.1f} s)")
+        elif k_pass > 0:
+            prob = rescale(prob, z[int(np.argmin(np.asarray(batch_loss(prob, z))))])
         lam = jnp.full((n_s,), 1e-3, z.dtype)
         f_prev = None
         for k in range(lm_iters):

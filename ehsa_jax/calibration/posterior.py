@@ -34,7 +34,12 @@ class Linearisation(NamedTuple):
 
 
 def linearise(prob: Problem, z) -> Linearisation:
-    """Jacobian (forward mode) and residual statistics per group at ``z``."""
+    """Jacobian (forward mode) and residual statistics per group at ``z``.
+
+    With the rig's likelihood (``prob.noise``) the residuals are whitened and the temper is 1;
+    without it, each group's effective-sample fraction (1 − ρ1)/(1 + ρ1) from the lag-1
+    autocorrelation of its residuals tempers the likelihood (package doc).
+    """
     z = jnp.asarray(z, prob.base.dtype)
     r, jac = _residuals_and_jacobian(prob, z)
     r, jac = np.asarray(r), np.asarray(jac)
@@ -43,9 +48,10 @@ def linearise(prob: Problem, z) -> Linearisation:
     grp = np.broadcast_to(np.arange(b * a * c).reshape(b, 1, a, c), rr.shape).reshape(-1)
     scale, temper, names = [], [], []
     for ib in range(b):
+        n_b = prob.batch.lengths[ib]
         for ia in range(a):
             for ic in range(c):
-                x = rr[ib, :, ia, ic]
+                x = rr[ib, :n_b, ia, ic]
                 med = np.median(x)
                 s = 1.4826 * np.median(np.abs(x - med))
                 s = max(s, np.std(np.clip(x, med - 3 * s, med + 3 * s)) if s > 0 else 0.0, 1e-3)
@@ -55,10 +61,12 @@ def linearise(prob: Problem, z) -> Linearisation:
                 rho1 = float(np.sum(xc[1:] * xc[:-1]) / den) if den > 0 else 0.0
                 rho1 = min(max(rho1, 0.0), 0.999)
                 scale.append(s)
-                temper.append(max((1.0 - rho1) / (1.0 + rho1), 1.0 / len(x)))
+                temper.append(1.0 if prob.noise is not None else max((1.0 - rho1) / (1.0 + rho1), 1.0 / len(x)))
                 names.append(f"{prob.batch.tests[ib]}/act{ia + 1}/{RG.CHANNELS[ic]}")
     temper = np.asarray(temper)
-    return Linearisation(np.asarray(z), r, jac, grp, np.asarray(scale), temper, names, float(np.mean(temper)))
+    # Residuals past a test's length are zero with zero Jacobian rows: they carry nothing.
+    tau = float(np.sum(temper * np.repeat(np.asarray(prob.batch.lengths), a * c)) / prob.batch.n_valid / (a * c))
+    return Linearisation(np.asarray(z), r, jac, grp, np.asarray(scale), temper, names, tau)
 
 
 class Surrogate(NamedTuple):
@@ -119,33 +127,40 @@ def physical_jacobian(prob: Problem, z):
 
 
 @eqx.filter_jit
-def _nuts_chains(prob: Problem, sur: Surrogate, cov, free, k_adapt, k_sample, z_init, n_warmup: int, n_samples: int):
+def _nuts_chains(prob: Problem, sur: Surrogate, chol, free, k_adapt, k_sample, x_init, n_warmup: int, n_samples: int):
     """Window adaptation + NUTS sampling, vmapped over chains (one compilation per problem shape).
 
+    The chains run in the coordinates x of ``z = z* + chol x`` (``chol`` the Cholesky factor of the
+    Laplace covariance), where the posterior is close to a standard normal: blackjax's adaptation
+    shrinks its mass-matrix estimate towards 1e-3 I, which in z, where posterior sds are 1e-4 to
+    1e-2, swamps the estimate (step sizes fell to 0.03 and trajectories to 15 leapfrog steps).
     Parameters with ``free`` False are held at the optimum: their coordinates carry a standard
     normal that the likelihood ignores (fixed shapes whatever the mask).
+    **Returns:** positions in z, acceptance rates, divergences, tuned step sizes and inverse mass
+    matrices (in x).
     """
     import blackjax
 
-    def logdensity(z):
+    def logdensity(x):
+        z = sur.z0 + chol @ x
         zz = jnp.where(free, z, sur.z0)
-        return surrogate_logdensity(prob, sur, zz) - 0.5 * jnp.sum(jnp.where(free, 0.0, z * z))
+        return surrogate_logdensity(prob, sur, zz) - 0.5 * jnp.sum(jnp.where(free, 0.0, x * x))
 
     adapt = blackjax.window_adaptation(blackjax.nuts, logdensity, is_mass_matrix_diagonal=False,
-                                       initial_inverse_mass_matrix=cov)
+                                       initial_inverse_mass_matrix=jnp.eye(chol.shape[0], dtype=chol.dtype))
 
-    def run_chain(k_a, k_s, z_i):
-        (state, tuned), _ = adapt.run(k_a, z_i, num_steps=n_warmup)
+    def run_chain(k_a, k_s, x_i):
+        (state, tuned), _ = adapt.run(k_a, x_i, num_steps=n_warmup)
         kernel = blackjax.nuts(logdensity, **tuned).step
 
         def one(st, k):
             st, info = kernel(k, st)
-            return st, (st.position, info.acceptance_rate, info.is_divergent)
+            return st, (sur.z0 + st.position @ chol.T, info.acceptance_rate, info.is_divergent)
 
         _, (pos, acc, div) = jax.lax.scan(one, state, jr.split(k_s, n_samples))
-        return pos, acc, div
+        return pos, acc, div, tuned["step_size"], tuned["inverse_mass_matrix"]
 
-    return jax.vmap(run_chain)(k_adapt, k_sample, z_init)
+    return jax.vmap(run_chain)(k_adapt, k_sample, x_init)
 
 
 class Posterior(NamedTuple):
@@ -160,6 +175,40 @@ class Posterior(NamedTuple):
     accept: float
     divergences: int
     wall_s: float
+    step_size: np.ndarray | None = None  # (chains,) tuned NUTS step size
+    inverse_mass_matrix: np.ndarray | None = None  # (chains, n, n) tuned, in the sampler's x
+    z_samples: np.ndarray | None = None  # (chains, draws, n) unconstrained
+    chol: np.ndarray | None = None  # (n, n): the sampler's coordinates, z = z* + chol x
+
+
+def free_mask(lin: Linearisation) -> np.ndarray:
+    """``(n,)`` bool: the parameters sampled; those within `FLAG_EDGE` of a box edge are held.
+
+    A parameter at its box edge sits in the flat tail of its sigmoid, where the posterior in z is
+    improper in practice (chains drift, R-hat explodes): it is held at its estimate (and flagged
+    "at_bound" by `identifiability`).
+    """
+    u = np.asarray(jax.nn.sigmoid(jnp.asarray(lin.z)))
+    return (u > FLAG_EDGE) & (u < 1 - FLAG_EDGE)
+
+
+def summarise(prob: Problem, pos, free, acc, div, t0: float, step_size=None, inv_mass=None, chol=None) -> Posterior:
+    """A `Posterior` from chains of unconstrained positions ``pos`` ``(chains, draws, n)`` (held
+    coordinates already at their estimate)."""
+    from blackjax.diagnostics import effective_sample_size, potential_scale_reduction
+
+    pos = jnp.asarray(pos)
+    theta = np.asarray(jax.vmap(jax.vmap(lambda q: to_physical(prob.space, q)))(pos))
+    rhat = np.asarray(potential_scale_reduction(jnp.asarray(theta)))
+    ess = np.asarray(effective_sample_size(jnp.asarray(theta)))
+    rhat = np.where(free, rhat, np.nan)  # held parameters have no chain statistics
+    ess = np.where(free, ess, np.nan)
+    flat = theta.reshape(-1, theta.shape[-1])
+    return Posterior(theta, flat.mean(0), np.quantile(flat, 0.025, axis=0), np.quantile(flat, 0.975, axis=0),
+                     rhat, ess, float(np.mean(acc)), int(np.sum(div)), time.time() - t0,
+                     None if step_size is None else np.asarray(step_size),
+                     None if inv_mass is None else np.asarray(inv_mass), np.asarray(pos),
+                     None if chol is None else np.asarray(chol))
 
 
 def posterior(prob: Problem, lin: Linearisation, key, *, n_chains: int = 4, n_warmup: int = 400,
@@ -167,34 +216,20 @@ def posterior(prob: Problem, lin: Linearisation, key, *, n_chains: int = 4, n_wa
     """blackjax NUTS with window adaptation, ``n_chains`` chains vmapped, on the linearised posterior."""
     t0 = time.time()
     sur = surrogate(prob, lin)
-    k_init, k_adapt, k_sample = jr.split(key, 3)
+    k_init, k_held, k_adapt, k_sample = jr.split(key, 4)
     cov, _ = laplace(prob, lin)
-    # A parameter at its box edge sits in the flat tail of its sigmoid, where the linearised
-    # posterior is improper in practice (chains drift, R-hat explodes): it is held at its
-    # estimate (and flagged "at_bound" by `identifiability`).
-    u = np.asarray(jax.nn.sigmoid(jnp.asarray(lin.z)))
-    free = (u > FLAG_EDGE) & (u < 1 - FLAG_EDGE)
+    free = free_mask(lin)
     cov = np.where(np.outer(free, free), cov, np.eye(len(free)))
-    sd = np.sqrt(np.diag(cov))
-    z_init = np.where(free[None, :], lin.z[None, :] + sd[None, :] * np.asarray(jr.normal(k_init, (n_chains, len(sd)))),
-                      np.asarray(jr.normal(k_init, (n_chains, len(sd)))))
+    chol = np.linalg.cholesky(cov)
+    x_init = np.where(free[None, :], np.asarray(jr.normal(k_init, (n_chains, len(free)))),
+                      np.asarray(jr.normal(k_held, (n_chains, len(free)))))
     # blackjax's adaptation schedule mixes Python ints and bools: it needs standard promotion
     # (the test suite runs with strict promotion).
     with jax.numpy_dtype_promotion("standard"):
-        pos, acc, div = _nuts_chains(prob, sur, jnp.asarray(cov), jnp.asarray(free), jr.split(k_adapt, n_chains),
-                                     jr.split(k_sample, n_chains), jnp.asarray(z_init), n_warmup, n_samples)
+        pos, acc, div, step, imm = _nuts_chains(prob, sur, jnp.asarray(chol), jnp.asarray(free), jr.split(k_adapt, n_chains),
+                                                jr.split(k_sample, n_chains), jnp.asarray(x_init), n_warmup, n_samples)
     pos = jnp.where(jnp.asarray(free), pos, jnp.asarray(lin.z))
-    theta = jax.vmap(jax.vmap(lambda q: to_physical(prob.space, q)))(pos)
-    theta = np.asarray(theta)
-    from blackjax.diagnostics import effective_sample_size, potential_scale_reduction
-
-    rhat = np.asarray(potential_scale_reduction(jnp.asarray(theta)))
-    ess = np.asarray(effective_sample_size(jnp.asarray(theta)))
-    rhat = np.where(free, rhat, np.nan)  # held parameters have no chain statistics
-    ess = np.where(free, ess, np.nan)
-    flat = theta.reshape(-1, theta.shape[-1])
-    return Posterior(theta, flat.mean(0), np.quantile(flat, 0.025, axis=0), np.quantile(flat, 0.975, axis=0),
-                     rhat, ess, float(np.mean(acc)), int(np.sum(div)), time.time() - t0)
+    return summarise(prob, pos, free, acc, div, t0, step, imm, chol)
 
 
 def surrogate_check(prob: Problem, lin: Linearisation, post: Posterior, n: int = 4) -> float:

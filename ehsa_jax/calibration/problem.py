@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Sequence
 
 import equinox as eqx
@@ -14,6 +15,7 @@ from .. import rig as RG
 from ..config import nominal
 from ..params import PairParams
 from ..simulate import DT, SOLVER, simulate_batch
+from .likelihood import NoiseModel, dithered, whiten
 from .space import Space, make_space, prior_residuals, to_physical
 
 HUBER_DELTA = 3.0  # residuals beyond 3 sigma count linearly (outliers)
@@ -27,7 +29,14 @@ class RigBatch(eqx.Module):
     open_loop: jax.Array  # (B,) bool
     data: jax.Array  # (B, T, 2, 4) measured lvdt, spool_lvt, dp, coil_current
     sigma: jax.Array  # (4,) channel sigmas
+    mask: jax.Array  # (B, T) 1.0 on the recorded ticks of each test, else 0.0
     tests: tuple[str, ...] = eqx.field(static=True)
+    lengths: tuple[int, ...] = eqx.field(static=True)  # recorded ticks per test
+
+    @property
+    def n_valid(self) -> int:
+        """Recorded ticks over all tests."""
+        return int(sum(self.lengths))
 
 
 def rig_batch(params: PairParams, rig: RG.RigData) -> RigBatch:
@@ -37,34 +46,74 @@ def rig_batch(params: PairParams, rig: RG.RigData) -> RigBatch:
     data = jnp.stack([jnp.asarray(rig.signals[c], dt) for c in RG.CHANNELS], axis=-1)
     sigma = jnp.asarray([rig.meta["sigma"][c] for c in RG.CHANNELS], dt)
     return RigBatch(inputs, jnp.asarray(rig.current, dt), jnp.asarray(rig.open_loop), data, sigma,
-                    tuple(rig.tests))
+                    jnp.asarray(rig.mask, dt), tuple(rig.tests), tuple(int(n) for n in rig.lengths))
+
+
+CHUNK = 8  # tests per simulation call (module doc of `model_signals`)
 
 
 def model_signals(params: PairParams, batch: RigBatch, *, dt: float = DT, solver: str = SOLVER,
-                  checkpoint: bool = False):
-    r"""Noise-free sensor outputs of the rig tests, ``(B, T, 2, 4)`` (lvdt, spool_lvt, dp, coil_current).
+                  checkpoint: bool = False, keys=None):
+    r"""Sensor outputs of the rig tests, ``(B, T, 2, 4)`` (lvdt, spool_lvt, dp, coil_current).
 
     The rig tests run through `ehsa_jax.simulate.simulate_batch` — the simulator's own tick —
-    with ideal converters and no sensor noise: each actuator's ECU reads its LVDT, runs the PI law
-    and applies last tick's current; the open-loop tests of the batch apply the rig's current
-    instead (``open_loop`` mask). Sensor outputs saturate at their ranges as the ADCs do; the
-    coil current is lane 1's. ``checkpoint`` wraps each tick in `jax.checkpoint` (reverse mode
-    stores one state per tick instead of every substep).
+    with ideal converters: each actuator's ECU reads its LVDT, runs the PI law and applies last
+    tick's current; the open-loop tests of the batch apply the rig's current instead
+    (``open_loop`` mask). Sensor outputs saturate at their ranges as the ADCs do; the coil current
+    is lane 1's. Without ``keys`` the sensors are noise-free (the model y0); with ``keys`` ``(B,)``
+    one noise realisation of the dithered model (`ehsa_jax.calibration.likelihood.dithered`).
+    ``checkpoint`` wraps each tick in `jax.checkpoint`.
+
+    Batches of more than `CHUNK` tests run `CHUNK` at a time (`jax.lax.map`): XLA:CPU compiles the
+    simulator's loops into single kernels only while their state stays small (docs/design.md,
+    "Scale"), and a Jacobian tangent on top of 8 tests already reaches that size.
     """
-    res = simulate_batch(params, batch.inputs, None, dt=dt, solver=solver, converters="ideal", noise=False,
-                         current=batch.current, open_loop=batch.open_loop, record=RG.CHANNELS,
-                         checkpoint=checkpoint)
-    sig = res.signals
-    return jnp.stack([sig[c][..., 0] if c == "coil_current" else sig[c] for c in RG.CHANNELS], axis=-1)
+    b = batch.data.shape[0]
+    noise = keys is not None
+    p = dithered(params) if noise else params
+
+    def run(inputs, current, open_loop, k):
+        res = simulate_batch(p, inputs, k, dt=dt, solver=solver, converters="ideal", noise=noise,
+                             current=current, open_loop=open_loop, record=RG.CHANNELS, checkpoint=checkpoint)
+        sig = res.signals
+        return jnp.stack([sig[c][..., 0] if c == "coil_current" else sig[c] for c in RG.CHANNELS], axis=-1)
+
+    if b <= CHUNK:
+        return run(batch.inputs, batch.current, batch.open_loop, keys)
+    n_chunk = -(-b // CHUNK)
+    pad = n_chunk * CHUNK - b
+
+    def split(a):
+        a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
+        return a.reshape((n_chunk, CHUNK) + a.shape[1:])
+
+    xs = jax.tree.map(split, (batch.inputs, batch.current, batch.open_loop, keys))
+    out = jax.lax.map(lambda x: run(*x), xs)
+    return out.reshape((n_chunk * CHUNK,) + out.shape[2:])[:b]
+
+
+def jacobian(f, z):
+    r"""Forward-mode Jacobian of ``f`` at ``z`` ``(n,)``: ``(f(z), J)`` with J of shape ``f(z).shape + (n,)``.
+
+    One JVP per parameter in a `jax.lax.map` rather than `jax.jacfwd`'s n tangents at once: a
+    single tangent keeps the simulator's loops small enough for XLA:CPU to run each as one kernel
+    (docs/design.md, "Calibration": 10 sequential JVPs cost 0.74 s where ``jacfwd`` took 1.1–1.3 s).
+    """
+    y = f(z)
+    eye = jnp.eye(z.shape[0], dtype=z.dtype)
+    cols = jax.lax.map(lambda e: jax.jvp(f, (z,), (e,))[1], eye)
+    return y, jnp.moveaxis(cols, 0, -1)
 
 
 class Problem(eqx.Module):
     """A calibration problem: the base pair, the rig batch, the per-group residual scales and the
     parameter space (static).
 
-    ``group_scale`` ``(B, 2, 4)`` multiplies each channel's sensor sigma per (test, actuator,
-    channel); `rescale` sets it from the residuals of a first fit (closed-loop current and spool
-    signals carry the LVDT noise fed back by the loop, which the noise-free model cannot follow).
+    ``noise``: the rig's likelihood (`ehsa_jax.calibration.likelihood.NoiseModel`: the
+    noise-induced shift and the whitening of the residuals), or None for the noise-free model
+    with independent residuals of scales ``group_scale`` ``(B, 2, 4)``, which multiply each
+    channel's sensor sigma per (test, actuator, channel) and which `rescale` sets from the
+    residuals of a first fit (the "ideal" likelihood).
     """
 
     base: PairParams
@@ -75,6 +124,7 @@ class Problem(eqx.Module):
     solver: str = eqx.field(static=True, default=SOLVER)
     robust: str = eqx.field(static=True, default="huber")
     delta: float = eqx.field(static=True, default=HUBER_DELTA)
+    noise: NoiseModel | None = None
 
     @property
     def n_params(self) -> int:
@@ -82,7 +132,8 @@ class Problem(eqx.Module):
 
     @property
     def n_residuals(self) -> int:
-        return int(np.prod(self.batch.data.shape))
+        """Residuals of the recorded ticks: 8 per tick (4 channels × 2 actuators)."""
+        return self.batch.n_valid * int(np.prod(self.batch.data.shape[2:]))
 
 
 def make_problem(rig: RG.RigData, names: Sequence[str] | None = None, *, base: PairParams | None = None,
@@ -99,7 +150,12 @@ def make_problem(rig: RG.RigData, names: Sequence[str] | None = None, *, base: P
 def with_space(prob: Problem, names: Sequence[str]) -> Problem:
     """The same problem with another set of calibrated parameters."""
     return Problem(prob.base, prob.batch, prob.group_scale, make_space(names), prob.dt, prob.solver, prob.robust,
-                   prob.delta)
+                   prob.delta, prob.noise)
+
+
+def with_noise(prob: Problem, noise: NoiseModel | None) -> Problem:
+    """The same problem with another likelihood (`ehsa_jax.calibration.likelihood.NoiseModel`, or None)."""
+    return dataclasses.replace(prob, noise=noise)
 
 
 def rescale(prob: Problem, z, floor: float = 1.0) -> Problem:
@@ -109,8 +165,9 @@ def rescale(prob: Problem, z, floor: float = 1.0) -> Problem:
     misfit), in units of the current scales.
     """
     r = np.asarray(_residuals_jit(prob, jnp.asarray(z, prob.base.dtype))).reshape(prob.batch.data.shape)
-    med = np.median(r, axis=1)
-    mad = 1.4826 * np.median(np.abs(r - med[:, None]), axis=1)
+    r = np.where(np.asarray(prob.batch.mask, bool)[:, :, None, None], r, np.nan)
+    med = np.nanmedian(r, axis=1)
+    mad = 1.4826 * np.nanmedian(np.abs(r - med[:, None]), axis=1)
     s = np.maximum(np.sqrt(mad**2 + med**2), floor) * np.asarray(prob.group_scale)
     return eqx.tree_at(lambda p: p.group_scale, prob, jnp.asarray(s, prob.base.dtype))
 
@@ -121,10 +178,16 @@ def params_at(prob: Problem, z) -> PairParams:
 
 
 def residuals(prob: Problem, z, *, checkpoint: bool = False):
-    """Normalised residuals (model − data)/σ_c, flattened ``(B·T·2·4,)``."""
+    """Residuals flattened ``(B·T·2·4,)``, zero past each test's length: whitened residuals of the
+    rig's likelihood (``prob.noise``), else (model − data)/(σ_c · group scale)."""
     sig = model_signals(params_at(prob, z), prob.batch, dt=prob.dt, solver=prob.solver, checkpoint=checkpoint)
-    scale = prob.batch.sigma[None, None, None, :] * prob.group_scale[:, None, :, :]
-    return ((sig - prob.batch.data) / scale).reshape(-1)
+    mask = prob.batch.mask[:, :, None, None]
+    if prob.noise is None:
+        scale = prob.batch.sigma[None, None, None, :] * prob.group_scale[:, None, :, :]
+        return (mask * (sig - prob.batch.data) / scale).reshape(-1)
+    b, t = sig.shape[:2]
+    r = (mask * (sig + prob.noise.shift - prob.batch.data) / prob.batch.sigma).reshape(b, t, 8)
+    return (mask * whiten(prob.noise, r).reshape(sig.shape)).reshape(-1)
 
 
 @eqx.filter_jit
@@ -134,13 +197,20 @@ def _residuals_jit(prob: Problem, z):
 
 @eqx.filter_jit
 def _residuals_and_jacobian(prob: Problem, z):
-    return residuals(prob, z), jax.jacfwd(lambda q: residuals(prob, q))(z)
+    return jacobian(lambda q: residuals(prob, q), z)
 
 
 @eqx.filter_jit
 def batch_loss(prob: Problem, z):
-    """`loss` at each row of ``z`` ``(S, n)`` (one vmapped batch), ``(S,)``."""
-    return jax.vmap(lambda q: loss(prob, q))(z)
+    """`loss` at each row of ``z`` ``(S, n)`` (one after the other, `jax.lax.map`), ``(S,)``."""
+    return jax.lax.map(lambda q: loss(prob, q), z)
+
+
+@eqx.filter_jit
+def realisations(prob: Problem, z, keys):
+    """``(M, B, T, 2, 4)`` noise realisations of the rig tests at ``z`` (keys ``(M, B)``), one after the other."""
+    params = params_at(prob, z)
+    return jax.lax.map(lambda k: model_signals(params, prob.batch, dt=prob.dt, solver=prob.solver, keys=k), keys)
 
 
 def rho(prob: Problem, r):
