@@ -71,6 +71,7 @@ from .rig_tests import RigLimits as RigLimits
 from .rig_tests import RigTest as RigTest
 from .rig_tests import RigTestError as RigTestError
 from .rig_tests import check_set, test_table
+from .rig_tests import designed_path as designed_path
 from .rig_tests import load_tests as load_tests
 from .rig_tests import test_signals as test_signals
 from .simulate import DT, simulate_batch

@@ -112,6 +112,13 @@ RIG_TESTS: tuple[RigTest, ...] = (
 TEST_NAMES: tuple[str, ...] = tuple(t.name for t in RIG_TESTS)
 
 
+def designed_path() -> Path:
+    """The shipped designed test set, ``configs/rig_design.toml`` (docs/model.md §4)."""
+    from .config import CONFIG_DIR
+
+    return CONFIG_DIR / "rig_design.toml"
+
+
 def triangle(u):
     """Unit triangle wave of phase ``u`` [cycles]: 0 at u = 0, rising, peaks ±1 at u = ¼, ¾."""
     return 1.0 - 4.0 * jnp.abs(jnp.mod(u + 0.25, 1.0) - 0.5)

@@ -2,9 +2,10 @@
 
     python experiments/bench_calibration.py [--quick]
 
-Same loss (`ehsa_jax.calibration.loss`, robust Huber misfit + prior, residual scales per group
-fixed from an untimed pilot fit),
-same start (the centre of the tolerance bands), same rig data (one unit of `ehsa_jax.rig`).
+Same loss (`ehsa_jax.calibration.loss`: robust Huber misfit of the rig's likelihood + prior, the
+noise model fixed from an untimed pilot fit), same start (the centre of the tolerance bands), same
+rig data (one unit of `ehsa_jax.rig`: all ten parameters on the hand-made tests of 0.6 s; with
+``--quick`` three parameters on three tests of 0.2 s).
 Both run jit-compiled model code; compile time is measured apart (``compile_s``) and not in
 the wall times. ``wall_s``: our time to reach the loss Nelder-Mead ends with, against the
 Nelder-Mead run's time (``ratio`` = NM / ours, > 1 = faster); ``final_loss``: our final loss
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -34,10 +36,9 @@ def run(quick: bool = False, adjoint: bool = True) -> list[dict]:
         tests = [RG.RIG_TESTS[i] for i in (0, 6, 7)]
         duration, max_fev = 0.2, 400
     else:
-        names = ("actuator[0].metering.cd", "actuator[0].first_stage.k_w", "actuator[0].torque_motor.mmf_magnet",
-                 "actuator[0].mode_valve.c_damp")
+        names = RG.DEFAULT_PARAMS
         tests = list(RG.RIG_TESTS)
-        duration, max_fev = 0.3, 2000
+        duration, max_fev = 0.6, 2000
     key = jax.random.key(7)
     k_unit, k_rig = jax.random.split(key)
     truth = RG.draw_unit(k_unit)
@@ -47,12 +48,12 @@ def run(quick: bool = False, adjoint: bool = True) -> list[dict]:
     rig = RG.simulate_rig(unit, k_rig, duration_s=duration, tests=tests)
     prob = CAL.make_problem(rig, names)
     z0 = np.zeros(len(names))
-    # The loss both optimisers minimise: residual scales per (test, actuator, channel) fixed from
-    # a short pilot fit (untimed), as `fit` does between its passes; then both start from z0.
+    # The loss both optimisers minimise: the rig's likelihood with its noise model estimated by an
+    # untimed pilot fit (as `fit` does between its passes); then both start from z0.
     t = time.time()
-    pilot = CAL.fit(prob, z0=z0[None], lm_iters=4, rescale_groups=False)
+    pilot = CAL.fit(prob, jax.random.key(8), z0=z0[None], lm_iters=4, noise_passes=1)
     compile_pilot = time.time() - t  # compiles the LM step (and runs 4 iterations)
-    prob = CAL.rescale(prob, pilot.z)
+    prob = pilot.problem
 
     f_jit = jax.jit(lambda z: CAL.loss(prob, z))
     t = time.time()
@@ -76,7 +77,7 @@ def run(quick: bool = False, adjoint: bool = True) -> list[dict]:
     compile_lm = compile_pilot
     stamps = []
     t0 = time.time()
-    res = CAL.fit(prob, z0=z0[None], lm_iters=20, tol=1e-10, rescale_groups=False,
+    res = CAL.fit(prob, z0=z0[None], lm_iters=20, tol=1e-10, likelihood="given",
                 progress=lambda s: stamps.append((time.time() - t0, float(s.split("loss ")[1].split()[0]))))
     ours_total = time.time() - t0
     reach = [ts for ts, v in stamps if v <= nm_loss * (1 + 1e-9)]
@@ -84,7 +85,7 @@ def run(quick: bool = False, adjoint: bool = True) -> list[dict]:
     # Adjoint choice: one forward-mode Jacobian of the residual vector (what LM needs; it also
     # gives the gradient) against one reverse-mode gradient of the loss (per-tick checkpoints).
     zj = jnp.asarray(z0)
-    jac_f = jax.jit(jax.jacfwd(lambda z: CAL.residuals(prob, z)))
+    jac_f = jax.jit(lambda z: CAL.jacobian(lambda q: CAL.residuals(prob, q), z)[1])
     grad_r = jax.jit(jax.grad(lambda z: CAL.loss(prob, z, checkpoint=True)))
     timings = dict(jacfwd=float("nan"), grad_rev=float("nan"), loss=float("nan"), jacfwd_compile=float("nan"),
                    grad_rev_compile=float("nan"))
@@ -102,7 +103,7 @@ def run(quick: bool = False, adjoint: bool = True) -> list[dict]:
         dict(base, metric="wall_s", value=t_reach, unit="s", baseline="scipy_nelder_mead", baseline_value=nm_time,
              ratio=nm_time / t_reach if reach else float("nan"),
              note=f"ours: time to reach NM's final loss ({len(stamps)} LM iterations in {ours_total:.2f} s); "
-                  f"NM: {nm.nfev} evaluations"),
+                  f"NM: {nm.nfev} evaluations; load average {os.getloadavg()[0]:.2f}"),
         dict(base, metric="final_loss", value=res.loss, unit="-", baseline="scipy_nelder_mead", baseline_value=nm_loss,
              ratio=nm_loss / res.loss),
         dict(base, metric="compile_s", value=compile_lm, unit="s", baseline="scipy_nelder_mead",

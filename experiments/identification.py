@@ -1,144 +1,241 @@
-"""Identification study: calibrate N random rig units, report coverage and relative errors.
+"""Identification study: units from the tolerance bands on the rig, calibrated as a user would.
 
-    python experiments/identification.py [--units 10] [--out experiments/out/identification] [--quick]
+    python experiments/identification.py [--units 20] [--out experiments/out/identification]
+        [--design configs/rig_design.toml] [--full-units 3] [--seed 4242] [--quick]
 
 Each unit under test has the parameters `ehsa_jax.rig.DEFAULT_PARAMS` drawn from their bands
-(hidden in its truth file); the rig runs the tests of `ehsa_jax.rig.RIG_TESTS` with the full
-simulator (RK4, noise and converters in the loop, outliers). Three reference ("golden") units
-of known parameters, run on the same rig, measure the model discrepancy first
-(`ehsa_jax.calibration.reference_discrepancy`). Each unit is then calibrated
-(`ehsa_jax.cli.calibrate.calibrate`). The summary gives, per parameter: how often the true
-value lies inside the 95 % interval (raw posterior, and corrected for the discrepancy), the
-relative errors, how often it was flagged; and the wall times and NUTS diagnostics.
-Writes ``summary.json`` and figures ``coverage.png``, ``rel_errors.png`` into ``--out``.
+(hidden in its truth file; seeds of this study's own, ``--seed``); the rig runs, on the same unit
+with the same noise key, the hand-made tests (`ehsa_jax.rig.RIG_TESTS`) and the designed ones
+(``--design``, a test file of `ehsa_jax.calibration.design`), with the full simulator (RK4, noise
+and converters in the loop, outliers). Each rig file is calibrated with the defaults of
+``ehsa-jax calibrate`` (`ehsa_jax.cli.calibrate.calibrate`: the Monte Carlo likelihood), the
+posterior by the linearised NUTS for every unit and by the full-model NUTS for the first
+``--full-units`` (whose intervals then count). No reference-unit correction: the intervals are raw.
+
+Per test set and parameter, ``summary.json`` gives: the units the report flags as identified
+(posterior sd ≤ half the prior sd, |correlation| < 0.95 with every other parameter, not at a box
+edge); the relative errors; the raw coverage of the 50 % and 95 % intervals; whether the
+parameter is identified as judged by the truth (the 95 % interval holds it on ≥ 80 % of units and
+the median |relative error| ≤ 5 %); the simulation-based-calibration histogram of the truth's rank
+among 99 posterior draws (10 bins); and the linearised posterior's error against the full one.
+Figures ``prior_posterior.png`` (prior against every unit's posterior per parameter, both sets)
+and ``sbc_ranks.png``. Each calibration is written as it finishes and reused when the study is
+run again (checkpoint per unit and test set).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+SETS = ("hand_made", "designed")
+IDENTIFIED_COVERAGE = 0.8  # truth-judged identification: 95 % interval holds the truth on >= 80 % of units
+IDENTIFIED_REL_ERROR = 0.05  # and the median |relative error| <= 5 %
+N_BINS = 10
 
-def run(n_units: int = 10, out_dir: str | Path = "experiments/out/identification", *, quick: bool = False,
-        seed: int = 2026, duration_s: float = 0.6, n_reference: int = 3, progress=print) -> dict:
-    import jax
 
-    jax.config.update("jax_enable_x64", True)
-    from ehsa_jax.cli import calibrate as CLI
+def _tests(name, design):
     from ehsa_jax import rig as RG
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if quick:
-        n_units, duration_s = min(n_units, 2), 0.3
-    kw = dict(starts=2, lm_iters=8, chains=4, warmup=300 if not quick else 150, samples=400 if not quick else 150)
-    root = jax.random.key(seed)
+    return RG.RIG_TESTS if name == "hand_made" else RG.load_tests(design)
+
+
+def run_unit(u: int, test_set: str, out: Path, *, seed: int, design, full: bool, kw: dict, progress=print) -> dict:
+    """Rig file and calibration of unit ``u`` on one test set (reused when its calibration.json exists)."""
+    import jax
+
+    from ehsa_jax import rig as RG
+    from ehsa_jax.cli import calibrate as CLI
+
+    d = out / test_set
+    rep_path = d / f"unit{u:02d}" / "calibration.json"
+    if rep_path.is_file():
+        rep = json.loads(rep_path.read_text())
+        if rep.get("posterior") == ("full" if full else "linearised"):
+            return rep
+    rig_path = d / f"unit{u:02d}.npz"
+    key = jax.random.fold_in(jax.random.key(seed), u)
     t0 = time.time()
-    # Reference units: drawn like the others, their truth known to the calibrator.
-    ref_json = []
-    for r in range(n_reference):
-        ref_rig = out / f"reference{r}.npz"
-        RG.generate(jax.random.fold_in(root, 10_000 + r), ref_rig, duration_s=duration_s)
-        progress(f"reference unit {r} ...")
-        CLI.calibrate(ref_rig, None, out / f"reference{r}", figures=False, progress=None, seed=1000 + r, **kw)
-        ref_json.append(str(out / f"reference{r}" / "calibration.json"))
-    reports = []
-    for u in range(n_units):
-        t_u = time.time()
-        path = out / f"unit{u:02d}.npz"
-        RG.generate(jax.random.fold_in(root, u), path, duration_s=duration_s)
-        rep = CLI.calibrate(path, None, out / f"unit{u:02d}", figures=(u == 0), reference=ref_json, progress=None,
-                            seed=u, **kw)
-        rep["unit_wall_s"] = time.time() - t_u
-        reports.append(rep)
-        progress(f"unit {u}: loss {rep['initial_loss']:.4g} -> {rep['final_loss']:.4g}, "
-                 f"{rep['wall_s']['total']:.1f} s, max R-hat {rep['nuts']['max_rhat']:.3f}, min ESS {rep['nuts']['min_ess']:.0f}")
-    names = list(reports[0]["params"])
-    summary = dict(n_units=n_units, n_reference=n_reference, duration_s=duration_s, tests=reports[0]["tests"], params={},
-                   wall_s_total=time.time() - t0)
-    for n in names:
-        ds = [r["params"][n] for r in reports]
-        rel = np.array([d["rel_error"] for d in ds])
-        rel_c = np.array([d.get("rel_error_corrected", np.nan) for d in ds])
-        summary["params"][n] = dict(
-            inside_95=int(sum(d["inside_95"] for d in ds)),
-            inside_95_corrected=int(sum(d.get("inside_95_corrected", False) for d in ds)),
-            rel_error_abs_max=float(np.max(np.abs(rel))), rel_error_abs_median=float(np.median(np.abs(rel))),
-            rel_error_corrected_abs_max=float(np.nanmax(np.abs(rel_c))),
-            rel_error_corrected_abs_median=float(np.nanmedian(np.abs(rel_c))),
-            flagged=int(sum(d["flagged"] for d in ds)),
-            flags=sorted({f for d in ds for f in d["flags"]}),
-            laplace_rel_sd_median=float(np.median([d["laplace_rel_sd"] for d in ds])),
-            rhat_max=max((d["rhat"] for d in ds if d["rhat"] is not None), default=None),
-            ess_min=min((d["ess"] for d in ds if d["ess"] is not None), default=None),
-        )
-        p = summary["params"][n]
-        p["identifiable"] = bool(p["flagged"] <= n_units // 10)
-        p["accepted"] = bool(p["inside_95_corrected"] >= int(np.ceil(0.9 * n_units)) and p["rel_error_corrected_abs_max"] <= 0.02)
-    summary["wall_s_per_unit"] = dict(
-        fit=[r["wall_s"]["fit"] for r in reports], posterior=[r["wall_s"]["posterior"] for r in reports],
-        total=[r["wall_s"]["total"] for r in reports], unit=[r["unit_wall_s"] for r in reports])
-    summary["n_gradient_steps"] = [r["n_gradient_steps"] for r in reports]
-    summary["final_loss"] = [r["final_loss"] for r in reports]
-    summary["nuts"] = dict(max_rhat=max(r["nuts"]["max_rhat"] for r in reports),
-                           min_ess=min(r["nuts"]["min_ess"] for r in reports),
-                           divergences=sum(r["nuts"]["divergences"] for r in reports),
-                           surrogate_loglik_error_max=max(r["nuts"]["surrogate_loglik_error"] for r in reports))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    _figures(out, summary, reports)
-    return summary
+    if not rig_path.is_file():
+        RG.generate(key, rig_path, tests=_tests(test_set, design))
+    rep = CLI.calibrate(rig_path, None, d / f"unit{u:02d}", figures=False, progress=None, seed=seed + u,
+                        posterior="full" if full else "linearised", **kw)
+    rep["unit_wall_s"] = time.time() - t0
+    rep["load_average"] = os.getloadavg()
+    rep_path.write_text(json.dumps(rep, indent=2))
+    progress(f"{test_set} unit {u}: loss {rep['final_loss']:.4g}, fit {rep['wall_s']['fit']:.0f} s, "
+             f"posterior ({rep['posterior']}) {rep['wall_s'].get('posterior_full') or rep['wall_s']['posterior_linearised']:.0f} s, "
+             f"load {os.getloadavg()[0]:.1f}")
+    return rep
 
 
-def _figures(out, summary, reports):
+def summarise(reports: dict[str, list[dict]]) -> dict:
+    """The study's table (module doc) from the reports of each test set."""
+    out = {}
+    for test_set, reps in reports.items():
+        if not reps:
+            continue
+        names = list(reps[0]["params"])
+        tab = {}
+        for n in names:
+            ds = [r["params"][n] for r in reps]
+            rel = np.abs([d["rel_error"] for d in ds])
+            in95 = np.mean([d["inside_95"] for d in ds])
+            in50 = np.mean([d["inside_50"] for d in ds])
+            ranks = np.array([d["rank"] for d in ds])
+            hist = np.histogram(ranks, bins=N_BINS, range=(0, 100))[0]
+            truth_ok = bool(in95 >= IDENTIFIED_COVERAGE and np.median(rel) <= IDENTIFIED_REL_ERROR)
+            flags_ok = int(sum(not d["flags"] for d in ds))
+            lin = [r["linearised_error"][n] for r in reps if r.get("linearised_error")]
+            tab[n] = dict(
+                units=len(ds), identified_by_flags=flags_ok, identified_by_truth=truth_ok,
+                flags_agree=bool(truth_ok == (flags_ok >= math.ceil(IDENTIFIED_COVERAGE * len(ds)))),
+                rel_error_median=float(np.median(rel)), rel_error_max=float(np.max(rel)),
+                coverage_50=float(in50), coverage_95=float(in95),
+                prior_shrink_median=float(np.median([d["prior_shrink"] for d in ds])),
+                flags=sorted({f for d in ds for f in d["flags"]}),
+                correlated_with=sorted({p for d in ds for p in d["correlated_with"]}),
+                max_abs_correlation=float(np.median([max(abs(c) for j, c in enumerate(r["correlation"][names.index(n)])
+                                                         if j != names.index(n)) for r in reps])),
+                sbc_rank_histogram=hist.tolist(),
+                linearised_mean_shift_sd_max=float(max(abs(x["mean_shift_sd"]) for x in lin)) if lin else None,
+                linearised_sd_ratio=[float(min(x["sd_ratio"] for x in lin)), float(max(x["sd_ratio"] for x in lin))]
+                if lin else None)
+        all95 = np.mean([d["inside_95"] for r in reps for d in r["params"].values()])
+        all50 = np.mean([d["inside_50"] for r in reps for d in r["params"].values()])
+        full = [r for r in reps if r["posterior"] == "full"]
+        out[test_set] = dict(
+            units=len(reps), tests=reps[0]["tests"], test_time_s=reps[0]["test_time_s"], params=tab,
+            n_identified_by_truth=int(sum(v["identified_by_truth"] for v in tab.values())),
+            n_flags_agree=int(sum(v["flags_agree"] for v in tab.values())),
+            coverage_95_all=float(all95), coverage_50_all=float(all50),
+            wall_s_fit_median=float(np.median([r["wall_s"]["fit"] for r in reps])),
+            wall_s_posterior_full=[r["wall_s"]["posterior_full"] for r in full],
+            nuts_full=[dict(max_rhat=r["nuts_full"]["max_rhat"], min_ess=r["nuts_full"]["min_ess"],
+                            divergences=r["nuts_full"]["divergences"]) for r in full],
+            nuts_linearised_max_rhat=float(max(r["nuts"]["max_rhat"] for r in reps)),
+            load_average=[r.get("load_average") for r in reps])
+    return out
+
+
+def figures(out: Path, reports: dict[str, list[dict]]) -> None:
+    """``prior_posterior.png`` and ``sbc_ranks.png`` (module doc)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(summary["params"])
-    n = summary["n_units"]
-    x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(10, 3.6))
-    ax.bar(x - 0.2, [summary["params"][k]["inside_95"] for k in names], 0.4, label="raw posterior")
-    ax.bar(x + 0.2, [summary["params"][k]["inside_95_corrected"] for k in names], 0.4, label="discrepancy-corrected")
-    ax.axhline(0.9 * n, color="k", ls="--", lw=0.8, label="9 of 10")
-    ax.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
-    ax.set_ylabel(f"true value inside 95 % (of {n})")
-    ax.legend(fontsize=7)
+    from ehsa_jax import calibration as CAL
+
+    space = CAL.make_space()
+    names = list(space.names)
+    cols = 5
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
+    x = np.linspace(-3.5, 3.5, 400)
+    for k, n in enumerate(names):
+        ax = axes[k // cols, k % cols]
+        ax.plot(x, np.exp(-0.5 * x * x) / math.sqrt(2 * math.pi), color="0.4", lw=1.2, label="prior")
+        for j, (test_set, reps) in enumerate(reports.items()):
+            for i, r in enumerate(reps):
+                d = r["params"][n]
+                s_est = CAL.theta_to_scale(space, np.full(len(names), d["posterior_mean"]))[k]
+                sd = max(d["posterior_sd_scale"], 1e-6 * space.sd[k])
+                m = (s_est - space.mean[k]) / space.sd[k]
+                w = sd / space.sd[k]
+                xs = np.linspace(m - 4 * w, m + 4 * w, 60)
+                dens = np.exp(-0.5 * ((xs - m) / w) ** 2) / (w * math.sqrt(2 * math.pi))
+                ax.plot(xs, np.minimum(dens, 8.0) * (1 if j == 0 else -1), color=f"C{j}", lw=0.7, alpha=0.6,
+                        label=test_set.replace("_", " ") if i == 0 else None)
+                t = (CAL.theta_to_scale(space, np.full(len(names), d["true"]))[k] - space.mean[k]) / space.sd[k]
+                ax.plot([t], [0.0], "|", color=f"C{j}", ms=6)
+        ax.set_xlim(-3.5, 3.5)
+        ax.set_ylim(-8.5, 8.5)
+        ax.set_title(n.replace("actuator[0].", ""), fontsize=8)
+        ax.tick_params(labelsize=6)
+    axes[0, 0].legend(fontsize=6, loc="upper left")
+    fig.suptitle("prior (grey) and each unit's posterior in prior sds about the band centre; "
+                 "hand-made up, designed down (clipped at 8); ticks: true values", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "coverage.png", dpi=110)
+    fig.savefig(out / "prior_posterior.png", dpi=110)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(10, 3.6))
-    for j, key in enumerate(("rel_error", "rel_error_corrected")):
-        vals = [[100 * abs(r["params"][k].get(key, np.nan)) for r in reports] for k in names]
-        for i, v in enumerate(vals):
-            ax.plot(np.full(len(v), i + (j - 0.5) * 0.3), v, "o", ms=3, color=f"C{j}", label=key if i == 0 else None)
-    ax.axhline(2.0, color="k", ls="--", lw=0.8)
-    ax.set_yscale("log")
-    ax.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
-    ax.set_ylabel("|relative error| [%]")
-    ax.legend(fontsize=7)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.2 * rows), squeeze=False)
+    for k, n in enumerate(names):
+        ax = axes[k // cols, k % cols]
+        for j, (test_set, reps) in enumerate(reports.items()):
+            ranks = [r["params"][n]["rank"] for r in reps]
+            ax.hist(ranks, bins=N_BINS, range=(0, 100), histtype="step", color=f"C{j}", label=test_set)
+            ax.axhline(len(reps) / N_BINS, color="0.5", lw=0.6, ls="--")
+        ax.set_title(n.replace("actuator[0].", ""), fontsize=8)
+        ax.tick_params(labelsize=6)
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle("rank of the true value among 99 posterior draws (uniform if calibrated)", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "rel_errors.png", dpi=110)
+    fig.savefig(out / "sbc_ranks.png", dpi=110)
     plt.close(fig)
+
+
+def run(n_units: int = 20, out_dir: str | Path = "experiments/out/identification", *,
+        design: str | Path | None = None, full_units: int = 3, seed: int = 4242,
+        quick: bool = False, sets=SETS, progress=print) -> dict:
+    import jax
+
+    from ehsa_jax import rig as RG
+
+    jax.config.update("jax_enable_x64", True)
+    design = RG.designed_path() if design is None else Path(design)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    kw = dict(starts=2, lm_iters=10)
+    if quick:
+        n_units, full_units = min(n_units, 2), min(full_units, 1)
+        kw.update(chains=2, warmup=150, samples=200, full_warmup=10, full_samples=20, n_mc=16)
+    t0 = time.time()
+    reports: dict[str, list[dict]] = {s: [] for s in sets}
+    for u in range(n_units):
+        for test_set in sets:
+            reports[test_set].append(run_unit(u, test_set, out, seed=seed, design=design, full=u < full_units, kw=kw,
+                                              progress=progress))
+        summary = dict(n_units=u + 1, seed=seed, design=str(design), sets=summarise(reports),
+                       wall_s_total=time.time() - t0)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    figures(out, reports)
+    return summary
+
+
+def print_table(summary: dict) -> None:
+    """The study's table, one row per parameter and test set."""
+    print(f"{'parameter':38s} {'set':10s} {'flags ok':>8s} {'truth ok':>8s} {'med|rel|%':>9s} {'max|rel|%':>9s} "
+          f"{'cov50':>6s} {'cov95':>6s}  flags")
+    for test_set, s in summary["sets"].items():
+        for n, d in s["params"].items():
+            print(f"{n:38s} {test_set:10s} {d['identified_by_flags']:4d}/{d['units']:<3d} {str(d['identified_by_truth']):>8s} "
+                  f"{100 * d['rel_error_median']:9.3f} {100 * d['rel_error_max']:9.3f} {d['coverage_50']:6.2f} "
+                  f"{d['coverage_95']:6.2f}  {','.join(d['flags'])}")
+        print(f"{test_set}: {s['units']} units, {s['test_time_s']:.2f} s of tests, identified by truth "
+              f"{s['n_identified_by_truth']}/10, flags agree {s['n_flags_agree']}/10, coverage 50 % "
+              f"{s['coverage_50_all']:.3f}, 95 % {s['coverage_95_all']:.3f}")
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--units", type=int, default=10)
+    p.add_argument("--units", type=int, default=20)
     p.add_argument("--out", default="experiments/out/identification")
+    p.add_argument("--design", default=None, help="test file of the designed set (default: configs/rig_design.toml)")
+    p.add_argument("--full-units", type=int, default=3)
+    p.add_argument("--seed", type=int, default=4242)
+    p.add_argument("--sets", default=",".join(SETS))
     p.add_argument("--quick", action="store_true")
     a = p.parse_args(argv)
-    s = run(a.units, a.out, quick=a.quick)
-    print(f"{'parameter':28s} {'in95':>5s} {'in95c':>5s} {'max|rel|%':>10s} {'max|rel_c|%':>11s} {'flagged':>7s}  accepted")
-    for k, d in s["params"].items():
-        print(f"{k:28s} {d['inside_95']:5d} {d['inside_95_corrected']:5d} {100 * d['rel_error_abs_max']:10.3f} "
-              f"{100 * d['rel_error_corrected_abs_max']:11.3f} {d['flagged']:7d}  {d['accepted']}")
-    print(json.dumps(s["nuts"]))
+    s = run(a.units, a.out, design=a.design, full_units=a.full_units, seed=a.seed, quick=a.quick,
+            sets=tuple(a.sets.split(",")))
+    print_table(s)
 
 
 if __name__ == "__main__":

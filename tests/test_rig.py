@@ -163,3 +163,114 @@ def test_rig_generation_and_model_agreement(tmp_path, getkey, nominal):
         scale = np.max(np.abs(clean.signals[c]))
         quantum = 2.0 * float(ranges[c]) / 2.0**24
         np.testing.assert_allclose(sig[..., k], clean.signals[c], rtol=0, atol=3e-5 * scale + quantum, err_msg=c)
+
+
+# ------------------------------------------------------------------------------------------
+# Rig tests: waveforms, limits, test files, tests of their own duration
+
+
+def test_waveforms_against_their_formulas():
+    from ehsa_jax import rig_tests as RT
+
+    t = np.array([0.0, RT.T_START, RT.T_START + 0.0625, RT.T_START + 0.125, RT.T_START + 0.25, 0.55])
+    sine = np.asarray(RT.waveform("sine", t, 2e-3, 2.0, 15.0, 1e-3, 0.6))
+    np.testing.assert_allclose(sine, [0.0, 1e-3, 1e-3 + 2e-3 * np.sin(np.pi / 4), 1e-3 + 2e-3, 1e-3,
+                                      1e-3 + 2e-3 * np.sin(2 * np.pi * 2.0 * 0.5)], atol=1e-15)
+    # triangle: 0 rising, +a at a quarter period, 0 at a half, -a at three quarters
+    tri = np.asarray(RT.waveform("current_triangle", RT.T_START + np.array([0.0, 0.125, 0.25, 0.375, 0.0625]),
+                                 1e-3, 2.0, 15.0, 0.0, 0.6))
+    np.testing.assert_allclose(tri, [0.0, 1e-3, 0.0, -1e-3, 0.5e-3], atol=1e-15)
+    ramp = np.asarray(RT.waveform("current_ramp", np.array([0.0, RT.T_START, 0.325, 0.6]), 4e-4, 2.0, 15.0, 0.0, 0.6))
+    np.testing.assert_allclose(ramp, [-4e-4, -4e-4, 0.0, 4e-4], atol=1e-15)
+    # the chirp's instantaneous frequency runs from f to f_end over the test
+    f0, f1, dur = 1.0, 15.0, 0.6
+    tt = RT.T_START + np.array([0.0, dur - RT.T_START])
+    phase_rate = 2 * np.pi * (f0 + (f1 - f0) * (tt - RT.T_START) / (dur - RT.T_START))
+    np.testing.assert_allclose(phase_rate / (2 * np.pi), [f0, f1])
+    step = np.asarray(RT.waveform("step", np.array([0.0, RT.T_START, 0.5]), 1e-3, 2.0, 15.0, 0.0, 0.6))
+    np.testing.assert_allclose(step, [0.0, 1e-3, 1e-3])
+
+
+def test_hand_made_set_is_within_the_rig_limits():
+    from ehsa_jax import rig_tests as RT
+
+    assert RT.check_set(RT.RIG_TESTS, 0.6) == pytest.approx(4.8)
+    assert RT.LIMITS.budget == pytest.approx(4.8)
+
+
+@pytest.mark.parametrize("test, match", [
+    (RG.RigTest("s", False, 0, "sine", 40e-3, 1.0, offset=20e-3), "exceeds the stroke limit"),
+    (RG.RigTest("s", False, 0, "sine", 20e-3, 5.0), "exceeds the rate limit"),
+    (RG.RigTest("s", False, 0, "triangle", 20e-3, 6.0), "exceeds the rate limit"),
+    (RG.RigTest("s", False, 0, "chirp", 5e-3, 1.0, 20.0), "exceeds the rate limit"),
+    (RG.RigTest("s", False, 0, "sine", 10e-3, 1.0, k_load=6e6), r"k_load = 6000000.0 is out of range"),
+    (RG.RigTest("s", False, 0, "sine", 30e-3, 1.0, k_load=4e6, offset=10e-3), "exceeds the load force limit"),
+    (RG.RigTest("s", True, 0, "current_sine", 6e-3, 5.0, offset=3e-3, k_load=RG.K_BLOCKED), "exceeds the current limit"),
+    (RG.RigTest("s", True, 0, "current_sine", 8e-3, 0.5), "rod excursion"),
+    (RG.RigTest("s", True, 0, "current_step", 1e-4), "zero-mean current"),
+    (RG.RigTest("s", True, 0, "current_sine", 1e-3, 2.0, k_load=1e6), "must be 0 .surface free. or"),
+    (RG.RigTest("s", False, 0, "current_sine", 1e-3), "loop = 'closed' must be 'open'"),
+    (RG.RigTest("s", False, 2, "sine", 1e-3), "active = 2 must be 0"),
+    (RG.RigTest("s", False, 0, "sine", 1e-3, duration=2.0), r"duration = 2.0 is out of range \[0.15, 1\] s"),
+    (RG.RigTest("s", False, 0, "wobble", 1e-3), "kind = 'wobble' is not one of"),
+    (RG.RigTest("s s", False, 0, "sine", 1e-3), "name = 's s'"),
+])
+def test_rig_limits_name_the_field(test, match):
+    from ehsa_jax import rig_tests as RT
+
+    with pytest.raises(RT.RigTestError, match=match):
+        RT.check_test(test)
+
+
+def test_test_file_roundtrip_and_errors(tmp_path):
+    from ehsa_jax import rig_tests as RT
+
+    tests = (RG.RigTest("hold", False, 0, "sine", 2e-3, 3.0, k_load=1e6, offset=5e-3, duration=0.8),
+             RG.RigTest("blk", True, 0, "current_triangle", 3e-4, 1.5, offset=-1e-4, k_load=RG.K_BLOCKED, duration=0.5),
+             RG.RigTest("sb", False, 1, "step", 4e-3, duration=0.3))
+    path = RT.save_tests(tmp_path / "d.toml", tests, header="a design", design=dict(criterion="D", history=[1.0, 2.5]))
+    assert RT.load_tests(path) == tests
+    with pytest.raises(RT.RigTestError, match="above the test-time budget 1"):
+        RT.load_tests(path, limits=RT.RigLimits(budget=1.0))
+    bad = path.read_text().replace('kind = "step"', 'kind = "step"\nspeed = 3.0')
+    (tmp_path / "bad.toml").write_text(bad)
+    with pytest.raises(RT.RigTestError, match=r"bad.toml: test 3: unknown field\(s\) \['speed'\]"):
+        RT.load_tests(tmp_path / "bad.toml")
+    (tmp_path / "amp.toml").write_text(path.read_text().replace("amplitude = 0.002", "amplitude = 0.06"))
+    with pytest.raises(RT.RigTestError, match="amp.toml: rig test 'hold'.*stroke limit"):
+        RT.load_tests(tmp_path / "amp.toml")
+    (tmp_path / "none.toml").write_text("[design]\ncriterion = 'D'\n")
+    with pytest.raises(RT.RigTestError, match=r"no \[\[test\]\] tables"):
+        RT.load_tests(tmp_path / "none.toml")
+    (tmp_path / "junk.toml").write_text("[[test]\n")
+    with pytest.raises(RT.RigTestError, match="not valid TOML"):
+        RT.load_tests(tmp_path / "junk.toml")
+
+
+def test_tests_of_their_own_duration(tmp_path, getkey):
+    """A set of tests of different lengths: one batch padded to the longest, zeros past each test's
+    length, the lengths in the file; the calibrator masks the padding; a format-1 file still loads."""
+    tests = (RG.RigTest("short", False, 0, "sine", 1e-3, 8.0, duration=0.03),
+             RG.RigTest("long", True, 0, "current_sine", 1e-3, 8.0, duration=0.06))
+    data, _ = RG.generate(getkey(), tmp_path / "u.npz", names=("actuator[0].metering.cd",), tests=tests,
+                          limits=RG.RigLimits(duration_min=0.01), outlier_rate=0.0)
+    back = RG.load_rig(tmp_path / "u.npz")
+    assert back.meta["format"] == RG.FORMAT and back.n_ticks == 60 and back.lengths.tolist() == [30, 60]
+    assert np.all(back.signals["lvdt"][0, 30:] == 0.0) and np.any(back.signals["lvdt"][0, 25:30] != 0.0)
+    assert back.subset(["long"]).lengths.tolist() == [60] and back.truncate(40).lengths.tolist() == [30, 40]
+    prob = CAL.make_problem(back, ("actuator[0].metering.cd",))
+    assert prob.n_residuals == (30 + 60) * 8
+    r = np.asarray(CAL.problem._residuals_jit(prob, jnp.zeros(1))).reshape(2, 60, 2, 4)
+    assert np.all(r[0, 30:] == 0.0) and np.any(r[0, :30] != 0.0)
+    # format 1: no 'length' array, every test of the file's length
+    arrays = dict(np.load(tmp_path / "u.npz"))
+    arrays.pop("length")
+    arrays["meta"] = np.asarray(json.dumps({**json.loads(str(arrays["meta"])), "format": "ehsa_jax.rig/1"}))
+    with open(tmp_path / "v1.npz", "wb") as f:
+        np.savez(f, **arrays)
+    assert RG.load_rig(tmp_path / "v1.npz").lengths.tolist() == [60, 60]
+    arrays["length"] = np.array([5, 60])
+    with open(tmp_path / "bad.npz", "wb") as f:
+        np.savez(f, **arrays)
+    with pytest.raises(RG.RigFileError, match=r"'length' = \[5, 60\] must lie in \[10, 60\]"):
+        RG.load_rig(tmp_path / "bad.npz")

@@ -1,16 +1,23 @@
-r"""Parameter identification from rig data: gradient fit, identifiability and a Bayesian posterior.
+r"""Parameter identification from rig data: gradient fit, identifiability, a Bayesian posterior, test design.
 
 Modules: `space` (bijectors and priors), `problem` (the rig tests through the simulator, residuals,
-robust loss), `likelihood` (the expected trajectory of the noisy loop and its covariance),
-`fit` (Levenberg-Marquardt, adam), `posterior` (identifiability, NUTS on the linearised model),
+robust loss), `likelihood` (the expected trajectory of the noisy loop and its covariance), `fit`
+(Levenberg-Marquardt, adam), `posterior` (identifiability, NUTS on the linearised model),
+`full_model` (NUTS on the full model), `design` (rig tests by the Fisher information),
 `discrepancy` (model error from reference units).
 
 **Calibration model.** `model_signals` replays the rig tests of `ehsa_jax.rig` through the
-simulator's own tick (`ehsa_jax.simulate.simulate_batch`) with *ideal* converters and without
-sensor noise: the noise-free expectation of what the rig measures (a fit to the quantised,
-noise-driven model would fit one noise realisation). The rig data are made by the full
-simulator (noise and converters in the loop, RK4), so the fit is not a self-fit. All rig tests
-of a unit run as one batch, open- and closed-loop tests together.
+simulator's own tick (`ehsa_jax.simulate.simulate_batch`) with ideal converters: noise-free, the
+model y0(θ); with noise keys, one realisation of the loop whose quantisers are replaced by their
+noise (`likelihood.dithered`). The rig data are made by the full simulator (noise and quantisers
+in the loop, RK4, outliers), so the fit is not a self-fit. All rig tests of a unit run as one
+batch, open- and closed-loop tests together, each masked past its own length.
+
+**Likelihood** (`likelihood`, docs/design.md "Calibration"). The rig's noise moves the closed-loop
+trajectories, so the data are compared with the expected trajectory $y_0(\theta) + \delta$ (δ the
+noise-induced shift, by Monte Carlo at the estimate) and whitened by a per-test vector
+autoregression fitted to the Monte Carlo realisations; ``likelihood="ideal"`` keeps the
+noise-free model with independent residuals of per-group scales (`rescale`) and a temper.
 
 **Parameters** are named by `ehsa_jax.paths` (``"actuator[0].metering.cd"``: actuator 1's) and
 mapped from unconstrained ``z`` by a scaled sigmoid onto a box: the tolerance band widened by
@@ -20,30 +27,33 @@ $$ s(\theta) = a + (b - a)\,\sigma(z), \qquad \theta = s \text{ or } e^{s}. $$
 Prior: $s \sim \mathcal N(\text{band centre}, (\text{half band}/2)^2)$ (the band is ±2σ),
 truncated to the box by the bijector.
 
-**Loss.** Residuals $r = (\hat y - y)/\sigma_c$ of the four measured channels of both actuators
-(σ_c: noise ⊕ quantization of the channel), robust loss $\sum \rho_\delta(r)$ (Huber, δ = 3,
-or Student-t) plus the prior's $\tfrac12\sum((s - m)/s_d)^2$; `loss` reports it per residual.
+**Loss.** Residuals r (whitened, or $(\hat y - y)/\sigma_c$ for the ideal likelihood), robust
+loss $\sum \rho_\delta(r)$ (Huber, δ = 3, or Student-t) plus the prior's
+$\tfrac12\sum((s - m)/s_d)^2$; `loss` reports it per residual.
 
 **Optimiser.** Levenberg-Marquardt on the IRLS-weighted residual vector, Jacobian by forward
-mode (`jax.jacfwd`: ~10 parameters, one tangent batch, no stored trajectory), several starts
-vmapped in one batch; optionally a first phase of optax adam with a cosine schedule on the
-reverse-mode gradient (`jax.checkpoint` per tick). `experiments/bench_calibration.py`
-compares the two and Nelder-Mead.
+mode (`jacobian`: one JVP per parameter), steps limited in z, several starts one after the other;
+the likelihood re-estimated at the best point before each pass; optionally a first phase of optax
+adam on the reverse-mode gradient (`jax.checkpoint` per tick). `experiments/bench_calibration.py`
+compares it with Nelder-Mead.
 
 **Identifiability.** Gauss-Newton Hessian $H = J^\top W J + $ prior at the optimum: Laplace
-standard deviations, correlations; a parameter is flagged when it sits at its box edge, when
-the data shrink its prior by less than half, or when it correlates above 0.95 with another.
+standard deviations, correlations (`identifiability`); the same from posterior draws
+(`posterior_identifiability`): a parameter is flagged when it sits at its box edge, when the data
+shrink its prior sd by less than half, or when it correlates above 0.95 with another.
 
-**Posterior.** blackjax NUTS with window adaptation (dense mass matrix), several chains vmapped,
-over ``z`` with the exact bijector and prior and the robust likelihood of the residuals
-*linearised at the optimum*, $r(z) \approx r^* + J (z - z^*)$ (each full-model gradient costs
-a simulation of all rig tests; the linearised model makes thousands of NUTS steps affordable;
-its error is checked by `surrogate_check`). The residual scales are those of the fit (`rescale`:
-robust spread per test × actuator × channel, which absorbs the loop noise); the likelihood is
-tempered by the effective-sample fraction τ = mean over groups of $(1-\rho_1)/(1+\rho_1)$
-(lag-1 autocorrelation of the residuals), so that correlated misfit is not counted as
-independent data. What the posterior cannot contain, the model's own error, is measured on a
-reference unit of known parameters (`reference_discrepancy`, `apply_discrepancy`).
+**Posterior.** blackjax NUTS with a dense mass matrix, in coordinates whitened by the Laplace
+covariance. `posterior`: window adaptation and several chains vmapped on the likelihood
+*linearised at the optimum*, $r(z) \approx r^* + J (z - z^*)$, the fast option (its error is
+checked by `surrogate_check`). `full_posterior`: the full model, every step a simulation of all
+rig tests with its forward-mode gradient, warm-started by the linearised run; `compare_posteriors`
+gives the linearised posterior's error against it. What the posterior cannot contain, the model's
+own error, can be measured on a reference unit of known parameters (`reference_discrepancy`,
+`apply_discrepancy`).
+
+**Design** (`design`): the rig tests' fields and durations that maximise a criterion (D, A or E)
+of the prior-normalised Fisher information, averaged over units from the tolerance bands, within
+the rig's limits (`ehsa_jax.rig_tests`).
 """
 
 
@@ -100,6 +110,9 @@ from .posterior import Posterior as Posterior
 from .posterior import posterior as posterior
 from .posterior import surrogate_check as surrogate_check
 from .posterior import identifiability as identifiability
+from .posterior import posterior_identifiability as posterior_identifiability
+from .full_model import full_posterior as full_posterior
+from .full_model import compare as compare_posteriors
 from .posterior import predictive_band as predictive_band
 from .discrepancy import reference_discrepancy as reference_discrepancy
 from .discrepancy import apply_discrepancy as apply_discrepancy

@@ -16,7 +16,7 @@ from . import likelihood as LK
 from .problem import Problem, batch_loss, irls_weights, jacobian, loss, rescale, residuals, rho, with_noise
 from .space import Space, prior_residuals, to_physical, to_unconstrained
 
-LIKELIHOODS = ("mc", "ideal")
+LIKELIHOODS = ("mc", "ideal", "given")
 MAX_STEP = 1.5  # largest change of any unconstrained coordinate in one LM step
 
 
@@ -114,6 +114,8 @@ def fit(prob: Problem, key=None, *, z0=None, n_starts: int = 2, adam_steps: int 
       at the best point so far (the first at the best start). ``"ideal"``: the
       noise-free model with independent residuals; with ``rescale_groups`` a second pass with the
       residual scale of each (test, actuator, channel) group set from the first (`rescale`).
+      ``"given"``: one pass on the problem's likelihood as it stands (e.g. a noise model fixed
+      beforehand).
 
     **Returns:** a `FitResult` (the best start; ``problem`` holds the likelihood of the last pass).
     """
@@ -158,13 +160,15 @@ def fit(prob: Problem, key=None, *, z0=None, n_starts: int = 2, adam_steps: int 
             n_grad += 1
             if progress:
                 progress(f"adam {k}: loss {history[-1]:.6g}")
+    if likelihood == "ideal" and prob.noise is not None:
+        prob = with_noise(prob, None)
     if likelihood == "mc":
         if noise_passes < 1:
             raise ValueError(f"noise_passes = {noise_passes} must be >= 1 for the Monte Carlo likelihood")
         n_pass = noise_passes
         keys = jr.split(k_noise, noise_passes)
     else:
-        n_pass = 2 if rescale_groups else 1
+        n_pass = 2 if (rescale_groups and likelihood == "ideal") else 1
     for k_pass in range(n_pass):
         if likelihood == "mc":
             # Each pass re-estimates the likelihood at the best point so far (the first at the best

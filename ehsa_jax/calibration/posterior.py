@@ -300,3 +300,32 @@ def predictive_band(prob: Problem, lin: Linearisation, post: Posterior, test: st
     noise = np.random.default_rng(0).normal(size=y.shape) * sd_obs
     lo_o, hi_o = np.quantile(y + noise, quantiles, axis=0)
     return y.mean(0), lo, hi, lo_o, hi_o
+
+
+def posterior_identifiability(prob: Problem, z_hat, samples) -> dict:
+    """Per-parameter identifiability from posterior draws ``samples`` ``(..., n)`` (physical values):
+    sd in the bijector's scale over the prior's (``prior_shrink``), correlations of the draws in that
+    scale, the estimate's position in its box, and the flags of `identifiability` on these
+    (``at_bound``, ``not_identifiable`` above `FLAG_SHRINK`, ``correlated`` above `FLAG_CORR`)."""
+    from .space import theta_to_scale
+
+    space = prob.space
+    n = len(space.names)
+    s = theta_to_scale(space, np.asarray(samples).reshape(-1, n))
+    sd = s.std(0)
+    corr = np.corrcoef(s.T) if s.shape[0] > 2 else np.eye(n)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    pos = (np.asarray(to_scale(space, jnp.asarray(z_hat))) - np.asarray(space.lo)) / (np.asarray(space.hi) - np.asarray(space.lo))
+    out = {}
+    for k, name in enumerate(space.names):
+        shrink = float(sd[k] / space.sd[k])
+        partners = [space.names[j] for j in range(n) if j != k and abs(corr[k, j]) > FLAG_CORR]
+        flags = []
+        if pos[k] < FLAG_EDGE or pos[k] > 1 - FLAG_EDGE:
+            flags.append("at_bound")
+        if shrink > FLAG_SHRINK:
+            flags.append("not_identifiable")
+        if partners:
+            flags.append("correlated")
+        out[name] = dict(prior_shrink=shrink, box_position=float(pos[k]), correlated_with=partners, flags=flags)
+    return dict(params=out, correlation=corr.tolist())

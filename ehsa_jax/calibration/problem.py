@@ -53,7 +53,7 @@ CHUNK = 8  # tests per simulation call (module doc of `model_signals`)
 
 
 def model_signals(params: PairParams, batch: RigBatch, *, dt: float = DT, solver: str = SOLVER,
-                  checkpoint: bool = False, keys=None):
+                  checkpoint: bool = False, keys=None, chunk: int = CHUNK):
     r"""Sensor outputs of the rig tests, ``(B, T, 2, 4)`` (lvdt, spool_lvt, dp, coil_current).
 
     The rig tests run through `ehsa_jax.simulate.simulate_batch` — the simulator's own tick —
@@ -64,9 +64,10 @@ def model_signals(params: PairParams, batch: RigBatch, *, dt: float = DT, solver
     one noise realisation of the dithered model (`ehsa_jax.calibration.likelihood.dithered`).
     ``checkpoint`` wraps each tick in `jax.checkpoint`.
 
-    Batches of more than `CHUNK` tests run `CHUNK` at a time (`jax.lax.map`): XLA:CPU compiles the
-    simulator's loops into single kernels only while their state stays small (docs/design.md,
-    "Scale"), and a Jacobian tangent on top of 8 tests already reaches that size.
+    Batches of more than ``chunk`` tests run ``chunk`` at a time (`jax.lax.map`): XLA:CPU compiles
+    the simulator's loops into single kernels only while their state stays small (docs/design.md,
+    "Scale"), and a Jacobian tangent on top of 8 tests already reaches that size (two nested
+    tangents: 4 tests).
     """
     b = batch.data.shape[0]
     noise = keys is not None
@@ -78,18 +79,18 @@ def model_signals(params: PairParams, batch: RigBatch, *, dt: float = DT, solver
         sig = res.signals
         return jnp.stack([sig[c][..., 0] if c == "coil_current" else sig[c] for c in RG.CHANNELS], axis=-1)
 
-    if b <= CHUNK:
+    if b <= chunk:
         return run(batch.inputs, batch.current, batch.open_loop, keys)
-    n_chunk = -(-b // CHUNK)
-    pad = n_chunk * CHUNK - b
+    n_chunk = -(-b // chunk)
+    pad = n_chunk * chunk - b
 
     def split(a):
         a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
-        return a.reshape((n_chunk, CHUNK) + a.shape[1:])
+        return a.reshape((n_chunk, chunk) + a.shape[1:])
 
     xs = jax.tree.map(split, (batch.inputs, batch.current, batch.open_loop, keys))
     out = jax.lax.map(lambda x: run(*x), xs)
-    return out.reshape((n_chunk * CHUNK,) + out.shape[2:])[:b]
+    return out.reshape((n_chunk * chunk,) + out.shape[2:])[:b]
 
 
 def jacobian(f, z):

@@ -1,12 +1,19 @@
 """``ehsa-jax calibrate``: identify a unit's parameters from its rig file.
 
-Fits the calibrated parameters (``--params``) of actuator 1 to the rig tests by vmapped
-multi-start Levenberg-Marquardt on a Huber loss, then samples the posterior with NUTS on the
-linearised model. Writes to ``OUT``:
+Fits the calibrated parameters (``--params``) of actuator 1 to the rig tests by multi-start
+Levenberg-Marquardt on a Huber loss of the rig's likelihood (``--likelihood mc``: the expected
+trajectory of the noisy, quantised loop and its covariance by Monte Carlo,
+`ehsa_jax.calibration.likelihood`; ``ideal``: the noise-free model with independent residuals),
+then samples the posterior with NUTS: on the full model (``--posterior full``, every step runs the
+rig tests through the simulator) after a fast NUTS run on the model linearised at the optimum, or
+on the linearised model alone (``--posterior linearised``). Writes to ``OUT``:
 
 - ``calibration.json``: per parameter the true value (when ``<rig>.truth.json`` exists), the
-  estimate (MAP), the posterior mean and 95 % interval, R-hat, ESS, identifiability flags; the
-  initial and final loss, wall times, number of gradient (Jacobian) evaluations;
+  estimate (MAP), the posterior mean, sd, 50 % and 95 % intervals, R-hat, ESS, identifiability
+  flags (from the posterior draws), and, with the truth, whether each interval holds it, the
+  relative error and the rank of the truth among the draws (simulation-based calibration); the
+  error of the linearised posterior against the full one; the initial and final loss, wall
+  times, number of Jacobian evaluations;
 - ``calibrated.toml``: a pair configuration (`ehsa_jax.config.load_pair` reads it) with the
   estimates in ``[actuator1.<subsystem>]`` override tables (shared ones in their table);
 - ``checkpoint/``: orbax checkpoint of the estimate, covariance and posterior samples;
@@ -44,12 +51,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--starts", type=CC.int_at_least(1), default=2, help="fit starts, vmapped in one batch")
     p.add_argument("--lm-iters", type=CC.int_at_least(1), default=10, help="Levenberg-Marquardt iterations per pass")
     p.add_argument("--adam-steps", type=CC.int_at_least(0), default=0, help="adam steps before LM (0: none)")
+    p.add_argument("--likelihood", choices=("mc", "ideal"), default="mc",
+                   help="mc: the rig's noisy loop by Monte Carlo (shift and covariance); ideal: noise-free model, "
+                        "independent residuals")
+    p.add_argument("--mc", type=CC.int_at_least(4, "the noise model's covariance needs realisations"), default=32,
+                   help="noise realisations of the Monte Carlo likelihood")
+    p.add_argument("--posterior", choices=("full", "linearised"), default="full",
+                   help="full: NUTS through the simulator (after the linearised run); linearised: the fast option")
     p.add_argument("--chains", type=CC.int_at_least(2, "NUTS R-hat compares chains: it needs at least 2"), default=4,
-                   help="NUTS chains")
+                   help="NUTS chains (both samplers)")
     p.add_argument("--warmup", type=CC.int_at_least(10, "window adaptation of the step size and mass matrix"),
-                   default=400, help="NUTS warm-up steps per chain")
+                   default=400, help="warm-up steps per chain of the linearised NUTS")
     p.add_argument("--samples", type=CC.int_at_least(4, "split R-hat halves each chain"), default=500,
-                   help="NUTS samples per chain")
+                   help="samples per chain of the linearised NUTS")
+    p.add_argument("--full-warmup", type=CC.int_at_least(0), default=20,
+                   help="step-size adaptation steps per chain of the full NUTS")
+    p.add_argument("--full-samples", type=CC.int_at_least(4, "split R-hat halves each chain"), default=80,
+                   help="samples per chain of the full NUTS")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (starts, posterior, discrepancy draws)")
     p.add_argument("--reference", type=CC.name_list, default=None,
                    help="comma-separated calibration.json files of reference units of known parameters: "
@@ -96,10 +114,16 @@ def t_quantile(p: float, df: int) -> float:
     return 0.5 * (lo + hi)
 
 
+RANK_DRAWS = 99  # posterior draws the truth is ranked among (simulation-based calibration)
+
+
 def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, starts=2, lm_iters=10, adam_steps=0,
-              chains=4, warmup=400, samples=500, seed=0, figures=True, reference=None, progress=print) -> dict:
+              likelihood="mc", n_mc=32, posterior="full", chains=4, warmup=400, samples=500, full_warmup=20,
+              full_samples=80, seed=0, figures=True, reference=None, progress=print) -> dict:
     """Run the whole calibration of one rig file and write the outputs; returns the JSON report.
 
+    ``posterior``: ``"full"`` (NUTS on the full model, warm-started by the linearised NUTS; the
+    report's intervals are the full posterior's) or ``"linearised"``.
     ``reference``: ``calibration.json`` file(s) (a list or a comma-separated string) of reference
     units with known parameters (their rig files had truth files); their estimation errors are
     the model discrepancy that corrects this unit's estimate and widens its intervals
@@ -111,7 +135,10 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
     from .. import calibration as CAL
     from .. import io
     from .. import rig as RG
+    from ..calibration import full_model as FP
 
+    if posterior not in ("full", "linearised"):
+        raise ValueError(f"posterior must be 'full' or 'linearised', got {posterior!r}")
     t_all = time.time()
     rig = RG.load_rig(rig_path)
     if tests:
@@ -120,34 +147,54 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
     space = CAL.make_space(names)  # validates the names before any work
     prob = CAL.make_problem(rig, space.names)
     key = jax.random.key(seed)
-    k_fit, k_post, k_disc = jax.random.split(key, 3)
+    k_fit, k_post, k_full, k_disc = jax.random.split(key, 4)
     disc = load_reference(reference, space) if reference else None
     z_start = np.zeros(len(space.names))
     loss0 = float(CAL.batch_loss(prob, jnp.asarray(z_start)[None])[0])
-    fit = CAL.fit(prob, k_fit, n_starts=starts, lm_iters=lm_iters, adam_steps=adam_steps,
-                progress=(lambda s: progress("  " + s)) if progress else None)
+    fit = CAL.fit(prob, k_fit, n_starts=starts, lm_iters=lm_iters, adam_steps=adam_steps, likelihood=likelihood,
+                  n_mc=n_mc, progress=(lambda s: progress("  " + s)) if progress else None)
     prob_f = fit.problem
     t_lin = time.time()
     lin = CAL.linearise(prob_f, fit.z)
     cov, fisher = CAL.laplace(prob_f, lin)
     ident = CAL.identifiability(prob_f, lin, cov)
     t_lin = time.time() - t_lin
-    post = CAL.posterior(prob_f, lin, k_post, n_chains=chains, n_warmup=warmup, n_samples=samples)
-    surr = CAL.surrogate_check(prob_f, lin, post)
+    post_lin = CAL.posterior(prob_f, lin, k_post, n_chains=chains, n_warmup=warmup, n_samples=samples)
+    surr = CAL.surrogate_check(prob_f, lin, post_lin)
+    samplers = {"linearised": post_lin}
+    full_info, lin_error = None, None
+    if posterior == "full":
+        post, full_info = FP.full_posterior(prob_f, lin, post_lin, k_full, n_chains=chains, n_warmup=full_warmup,
+                                            n_samples=full_samples,
+                                            progress=(lambda s: progress("  " + s)) if progress else None)
+        lin_error = FP.compare(prob_f, post_lin, post)
+        samplers["full"] = post
+    else:
+        post = post_lin
+    pid = CAL.posterior_identifiability(prob_f, fit.z, post.samples)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sd_scale = CAL.theta_to_scale(space, post.samples.reshape(-1, len(space.names))).std(0)
+    flat = post.samples.reshape(-1, len(space.names))
+    sd_scale = CAL.theta_to_scale(space, flat).std(0)
+    q25, q75 = np.quantile(flat, 0.25, axis=0), np.quantile(flat, 0.75, axis=0)
+    ranks = flat[np.linspace(0, len(flat) - 1, RANK_DRAWS).astype(int)]
     if disc:
         est_c, samp_c = CAL.apply_discrepancy(space, fit.theta, post.samples, disc, k_disc)
         flat_c = samp_c.reshape(-1, len(space.names))
         lo_c, hi_c = np.quantile(flat_c, 0.025, axis=0), np.quantile(flat_c, 0.975, axis=0)
     per = {}
     for k, n in enumerate(space.names):
+        lap = ident["params"][n]
         d = dict(unit=space.refs[k].unit, estimate=float(fit.theta[k]), posterior_mean=float(post.mean[k]),
+                 posterior_sd=float(flat[:, k].std()), interval_50=[float(q25[k]), float(q75[k])],
                  interval_95=[float(post.lo[k]), float(post.hi[k])],
                  rhat=None if np.isnan(post.rhat[k]) else float(post.rhat[k]),
                  ess=None if np.isnan(post.ess[k]) else float(post.ess[k]),
-                 **ident["params"][n])
+                 laplace_sd=lap["laplace_sd"], laplace_rel_sd=lap["laplace_rel_sd"],
+                 laplace_prior_shrink=lap["prior_shrink"], laplace_flags=lap["flags"],
+                 **pid["params"][n])
+        if posterior == "full":
+            d["interval_95_linearised"] = [float(post_lin.lo[k]), float(post_lin.hi[k])]
         d["posterior_sd_scale"] = float(sd_scale[k])
         d["log_scale"] = bool(space.log[k])
         if disc and n in disc:
@@ -164,25 +211,47 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
             tv = truth[n]
             den = _error_scale(space, k, tv)
             d["true"] = tv
+            d["inside_50"] = bool(q25[k] <= tv <= q75[k])
             d["inside_95"] = bool(post.lo[k] <= tv <= post.hi[k])
             d["rel_error"] = float((fit.theta[k] - tv) / den)
+            d["rank"] = int(np.sum(ranks[:, k] < tv))
+            if posterior == "full":
+                d["inside_95_linearised"] = bool(post_lin.lo[k] <= tv <= post_lin.hi[k])
             if disc and n in disc:
                 d["inside_95_corrected"] = bool(lo_c[k] <= tv <= hi_c[k])
                 d["rel_error_corrected"] = float((est_c[k] - tv) / den)
         per[n] = d
+
+    def sampler_report(p, kind):
+        return dict(kind=kind, chains=int(p.samples.shape[0]), draws=int(p.samples.shape[1]), accept=p.accept,
+                    divergences=p.divergences, max_rhat=float(np.nanmax(p.rhat)) if np.isfinite(p.rhat).any() else None,
+                    min_ess=float(np.nanmin(p.ess)) if np.isfinite(p.ess).any() else None,
+                    rhat={n: (None if np.isnan(v) else float(v)) for n, v in zip(space.names, p.rhat)},
+                    ess={n: (None if np.isnan(v) else float(v)) for n, v in zip(space.names, p.ess)},
+                    step_size=None if p.step_size is None else [float(x) for x in np.ravel(p.step_size)],
+                    wall_s=p.wall_s)
+
+    nuts = dict(sampler_report(post_lin, "linearised at the MAP"), warmup=warmup, samples=samples,
+                held_at_bound=[n for n, r in zip(space.names, post_lin.rhat) if np.isnan(r)],
+                surrogate_loglik_error=surr)
     report = dict(
-        rig=str(rig_path), tests=rig.tests, params=per, correlation=ident["correlation"],
+        rig=str(rig_path), tests=rig.tests, test_time_s=float(np.sum(rig.lengths) / rig.meta["rate_hz"]),
+        likelihood=likelihood, n_mc=n_mc if likelihood == "mc" else None,
+        noise_model_orders=None if prob_f.noise is None else np.asarray(prob_f.noise.order).tolist(),
+        posterior=posterior, params=per, correlation=pid["correlation"], laplace_correlation=ident["correlation"],
         initial_loss=loss0, final_loss=fit.loss, n_gradient_steps=fit.n_grad, starts=int(fit.z_starts.shape[0]),
         loss_starts=fit.loss_starts.tolist(), loss_history=fit.history,
-        wall_s=dict(fit=fit.wall_s, fit_compile=fit.compile_s, linearise=t_lin, posterior=post.wall_s,
-                    total=time.time() - t_all),
-        nuts=dict(chains=chains, warmup=warmup, samples=samples, accept=post.accept, divergences=post.divergences,
-                  max_rhat=float(np.nanmax(post.rhat)), min_ess=float(np.nanmin(post.ess)),
-                  held_at_bound=[n for n, r in zip(space.names, post.rhat) if np.isnan(r)],
-                  surrogate_loglik_error=surr, likelihood="linearised at the MAP, group scales of the fit, tempered"),
+        wall_s=dict(fit=fit.wall_s, fit_compile=fit.compile_s, linearise=t_lin, posterior_linearised=post_lin.wall_s,
+                    posterior_full=samplers["full"].wall_s if "full" in samplers else None, total=time.time() - t_all),
+        nuts=nuts,
         group_scale={g: float(s) for g, s in zip(lin.group_names, np.asarray(prob_f.group_scale).reshape(-1))},
         group_temper={g: float(s) for g, s in zip(lin.group_names, lin.temper)},
     )
+    if posterior == "full":
+        report["nuts_full"] = dict(sampler_report(samplers["full"], "full model"), warmup=full_warmup,
+                                   samples=full_samples, leapfrog_per_draw=full_info["leapfrog_per_draw"],
+                                   chain_wall_s=full_info["wall_s"])
+        report["linearised_error"] = lin_error
     CAL.write_toml(out / "calibrated.toml", {n: float(v) for n, v in zip(space.names, fit.theta)},
                  header=f"Calibrated from {Path(rig_path).name} by ehsa_jax.calibration (MAP estimates).")
     io.save_checkpoint(out / "checkpoint", 0, dict(z=np.asarray(fit.z), theta=np.asarray(fit.theta), cov_z=cov,
@@ -271,14 +340,19 @@ def run(args) -> int:
     say = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     say("compiling the calibration residuals and Jacobian (first run; cached afterwards)…")
     rep = calibrate(args.rig, args.params, args.out, tests=args.tests, starts=args.starts, lm_iters=args.lm_iters,
-                    adam_steps=args.adam_steps, chains=args.chains, warmup=args.warmup, samples=args.samples,
-                    seed=args.seed, figures=not args.no_figures, reference=args.reference, progress=say)
+                    adam_steps=args.adam_steps, likelihood=args.likelihood, n_mc=args.mc, posterior=args.posterior,
+                    chains=args.chains, warmup=args.warmup, samples=args.samples, full_warmup=args.full_warmup,
+                    full_samples=args.full_samples, seed=args.seed, figures=not args.no_figures,
+                    reference=args.reference, progress=say)
     if not args.quiet:
         print(f"{'parameter':28s} {'estimate':>12s} {'95 % interval':>27s} {'true':>12s}  flags")
         for n, d in rep["params"].items():
             tv = f"{d['true']:.5g}" if "true" in d else "-"
             print(f"{n:28s} {d['estimate']:12.5g} [{d['interval_95'][0]:11.5g}, {d['interval_95'][1]:11.5g}] "
                   f"{tv:>12s}  {','.join(d['flags'])}")
+        sampler = rep.get("nuts_full", rep["nuts"])
+        print(f"posterior ({rep['posterior']}): {sampler['chains']} chains x {sampler['draws']} draws, max R-hat "
+              f"{sampler['max_rhat']}, min ESS {sampler['min_ess']}")
         print(f"loss {rep['initial_loss']:.5g} -> {rep['final_loss']:.5g}; {rep['n_gradient_steps']} Jacobian "
               f"evaluations; {rep['wall_s']['total']:.1f} s; written to {args.out}/calibration.json")
     values = {"final_loss": rep["final_loss"], **{f"{n}.estimate": d["estimate"] for n, d in rep["params"].items()},

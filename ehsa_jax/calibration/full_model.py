@@ -106,8 +106,8 @@ def _chain(logdensity, inv_mass, step0, key, z_init, n_warmup: int, n_samples: i
     return pos, acc, div, n_int, step
 
 
-def nuts_chains(logdensity, inv_mass, step0: float, key, z_init, *, n_warmup: int = 25, n_samples: int = 100,
-                max_doublings: int = 4, progress: Callable[[str], None] | None = None):
+def nuts_chains(logdensity, inv_mass, step0: float, key, z_init, *, n_warmup: int = 20, n_samples: int = 80,
+                max_doublings: int = 2, progress: Callable[[str], None] | None = None):
     """NUTS chains one after the other on ``logdensity`` (an `eqx.Module` callable of z ``(n,)``):
     dense inverse mass matrix ``inv_mass`` ``(n, n)``, step size from ``step0`` by dual averaging over
     ``n_warmup`` steps, chains from the rows of ``z_init`` ``(C, n)``.
@@ -137,7 +137,7 @@ def nuts_chains(logdensity, inv_mass, step0: float, key, z_init, *, n_warmup: in
 
 
 def full_posterior(prob: Problem, lin: Linearisation, start: Posterior, key, *, n_chains: int = 4,
-                   n_warmup: int = 25, n_samples: int = 100, max_doublings: int = 4,
+                   n_warmup: int = 20, n_samples: int = 80, max_doublings: int = 2,
                    progress: Callable[[str], None] | None = None) -> tuple[Posterior, dict]:
     """NUTS on the full model (module doc), warm-started from the linearised posterior ``start``.
 
