@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import params as P
+from .errors import ConfigError as ConfigError
+from .io import read_text
 from .model import gains
 from .model import torque_motor as tmo
 
@@ -44,10 +46,6 @@ def _config_dir() -> Path:
 
 CONFIG_DIR = _config_dir()
 NOMINAL = CONFIG_DIR / "nominal.toml"
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown, of the wrong type or out of range."""
 
 
 def _check_value(where: str, value: Any, spec: dict[str, Any]):
@@ -190,12 +188,20 @@ def _check_physics(pair: P.PairParams, prefix: str):
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; a missing or malformed file raises `ConfigError` naming the path."""
+    """Read a TOML file.
+
+    **Raises:** `ConfigError` naming the path: no such file (``config file not found: <path>``), a
+    directory, an unreadable file, bytes that are not UTF-8 text (``<path>: not a UTF-8 TOML
+    file``: a binary file passed for a configuration), an empty file (nothing but white space: a
+    truncated copy; a file that means to be empty holds a comment) or invalid TOML
+    (`ehsa_jax.io.read_text`).
+    """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ConfigError(f"config file not found: {path}")
+    text = read_text(path, "TOML file")
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML ({err})") from err
 

@@ -45,6 +45,8 @@ from typing import Any, Sequence
 import jax.numpy as jnp
 import numpy as np
 
+from . import io
+
 T_START = 0.05  # s, the commands start after this (the pair settles at rest first)
 RATED = 8.0e-3  # A, rated servo current (docs/model.md §0)
 K_BLOCKED = 1.0e10  # N/m, load stiffness that blocks the surface (stall / blocked-port tests)
@@ -322,10 +324,10 @@ def tests_text(tests: Sequence[RigTest], header: str = "", design: dict[str, Any
 
 
 def save_tests(path: str | Path, tests: Sequence[RigTest], header: str = "", design: dict[str, Any] | None = None):
-    """Write a test file (TOML)."""
+    """Write a test file (TOML), atomically (`ehsa_jax.io.atomic_write_text`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(tests_text(tests, header, design))
+    io.atomic_write_text(path, tests_text(tests, header, design))
     return path
 
 
@@ -335,10 +337,9 @@ def load_tests(path: str | Path, limits: RigLimits = LIMITS, default_s: float = 
     **Raises:** `RigTestError` naming the file, the test and the field.
     """
     path = Path(path)
+    text = io.read_text(path, "rig test file (TOML)", RigTestError)
     try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as err:
-        raise RigTestError(f"{path}: cannot read the test file ({err})") from None
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise RigTestError(f"{path}: not valid TOML ({err})") from None
     unknown = sorted(set(doc) - {"test", "design"})

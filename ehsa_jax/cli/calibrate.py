@@ -261,7 +261,7 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
 
         calibration_figures(out, prob_f, jnp.asarray(z_start), jnp.asarray(fit.z), lin, post, truth)
     report["wall_s"]["total"] = time.time() - t_all
-    (out / "calibration.json").write_text(json.dumps(report, indent=2))
+    io.atomic_write_text(out / "calibration.json", json.dumps(report, indent=2))
     return report
 
 
@@ -284,15 +284,17 @@ def load_reference(paths, space):
     All in the bijector scale (log for log parameters).
     """
     from .. import calibration as CAL
+    from .. import io
 
     if isinstance(paths, (str, Path)):
         paths = [p for p in str(paths).split(",") if p]
     errs: dict[str, list[tuple[float, float]]] = {}
     for path in paths:
-        try:
-            per = json.loads(Path(path).read_text())["params"]
-        except (OSError, ValueError, KeyError) as err:
-            raise ValueError(f"reference {path}: not a calibration.json ({err})") from None
+        doc = io.read_json(path, "calibration.json file", ValueError)
+        per = doc.get("params") if isinstance(doc, dict) else None
+        if not isinstance(per, dict):
+            raise ValueError(f"{path}: not a calibration.json (no 'params' object); --reference takes the "
+                             "calibration.json of a reference unit")
         for k, n in enumerate(space.names):
             d = per.get(n)
             if d is None or "true" not in d:
@@ -321,6 +323,7 @@ def run(args) -> int:
     from ..config import nominal
 
     rig = RG.load_rig(args.rig)
+    RG.load_truth(args.rig)  # a damaged truth file beside the rig file fails here, not after the fit
     rate = float(nominal().controller.rate_hz)
     if not math.isclose(float(rig.meta["rate_hz"]), rate, rel_tol=1e-9):
         raise CC.CliError(f"{args.rig}: recorded at meta.rate_hz = {rig.meta['rate_hz']:g} Hz, but the model's "
@@ -331,19 +334,20 @@ def run(args) -> int:
             rig.subset(args.tests)
         space = CAL.make_space(args.params)
         if args.reference:
-            missing = [r for r in args.reference if not Path(r).is_file()]
+            missing = [r for r in args.reference if not Path(r).exists()]
             if missing:
                 raise CC.CliError(f"--reference: file(s) not found: {missing}")
             load_reference(args.reference, space)
     except ValueError as err:  # names of parameters, tests or references
         raise CC.CliError(str(err)) from None
     say = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
-    say("compiling the calibration residuals and Jacobian (first run; cached afterwards)…")
-    rep = calibrate(args.rig, args.params, args.out, tests=args.tests, starts=args.starts, lm_iters=args.lm_iters,
-                    adam_steps=args.adam_steps, likelihood=args.likelihood, n_mc=args.mc, posterior=args.posterior,
-                    chains=args.chains, warmup=args.warmup, samples=args.samples, full_warmup=args.full_warmup,
-                    full_samples=args.full_samples, seed=args.seed, figures=not args.no_figures,
-                    reference=args.reference, progress=say)
+    with CC.output_lock(args.out, command=args.prog):
+        say("compiling the calibration residuals and Jacobian (first run; cached afterwards)…")
+        rep = calibrate(args.rig, args.params, args.out, tests=args.tests, starts=args.starts, lm_iters=args.lm_iters,
+                        adam_steps=args.adam_steps, likelihood=args.likelihood, n_mc=args.mc, posterior=args.posterior,
+                        chains=args.chains, warmup=args.warmup, samples=args.samples, full_warmup=args.full_warmup,
+                        full_samples=args.full_samples, seed=args.seed, figures=not args.no_figures,
+                        reference=args.reference, progress=say)
     if not args.quiet:
         print(f"{'parameter':28s} {'estimate':>12s} {'95 % interval':>27s} {'true':>12s}  flags")
         for n, d in rep["params"].items():

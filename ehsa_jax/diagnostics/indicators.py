@@ -44,7 +44,7 @@ from typing import Sequence
 import numpy as np
 
 from .. import io
-from ..faults.config import MODES
+from ..faults.base import PCT_VARS
 from .selection import check_measurable
 
 CANDIDATES: tuple[str, ...] = (
@@ -69,7 +69,7 @@ sets F changes from check to check (module doc, "Load correction")."""
 class Truth:
     """What the simulation knows and the PHM system does not (scoring and analysis only).
 
-    ``size_pct`` ``(N, 4)`` fault sizes in % of critical (`ehsa_jax.faults.MODES` order);
+    ``size_pct`` ``(N, n_modes)`` fault sizes in % of critical (`ehsa_jax.faults.MODES` order);
     ``t_fluid_k`` ``(N,)`` fluid temperature [K]; ``rul_fh`` ``(N,)`` true RUL [FH] and
     ``censored`` ``(N,)`` (RUL a lower bound); ``mode`` the mode the actuator carries (index in
     ``MODES``, −1 none); ``t_onset_fh`` first point with a fault, ``t_eol_fh`` end of life
@@ -139,7 +139,7 @@ def actuator_series(ds: io.Dataset, names: Sequence[str] = CANDIDATES, *, source
     a = _block(ds, "A", ("unit", "actuator", "flight", "source", "window", "active", "censored"))
     x = _block(ds, "X_s", names)
     cov = np.stack([_block(ds, "W", ("t_amb_k",))[:, 0], _block(ds, "A", ("time_s",))[:, 0]], axis=-1)
-    pct = _block(ds, "T", tuple(f"{n}_pct" for n in _PCT_NAMES))
+    pct = _block(ds, "T", tuple(PCT_VARS))
     t_fluid = _block(ds, "W", ("t_fluid_k",))[:, 0]
     rul = np.concatenate([ds.dev.Y, ds.test.Y])[:, 0]
     hours = _hours_before(ds)
@@ -219,11 +219,6 @@ def fill_from_healthy(faulty: ActuatorSeries, healthy: ActuatorSeries, free_flig
     return dataclasses.replace(faulty, t_fh=t_fh, air_h=cat(healthy.air_h[take], faulty.air_h),
                                flight=cat(healthy.flight[take], faulty.flight), x=cat(healthy.x[take], faulty.x),
                                cov=cat(healthy.cov[take], faulty.cov), truth=truth)
-
-
-_PCT_NAMES = ("crack", "demag", "jet_offset", "backlash")
-if len(_PCT_NAMES) != len(MODES):  # pragma: no cover - guards the column naming of ehsa_jax.fleet.dataset
-    raise RuntimeError("fault-size columns out of step with ehsa_jax.faults.MODES")
 
 
 def _design(cov: np.ndarray, centre: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -310,3 +305,50 @@ def confounder_report(series: Sequence[ActuatorSeries], n_baseline: int) -> dict
             row[f"corr_{tag}"] = float(np.corrcoef(temp[ok], v[ok])[0, 1])
         out[name] = row
     return out
+
+
+ABSOLUTE: dict[str, tuple[str, float]] = {
+    "nb_i_a": ("mA", 1e3), "i_mean_a": ("mA", 1e3), "isol_mean_a": ("mA", 1e3), "yd_step_abs_m": ("µm", 1e6),
+    "yd_ramp_abs_m": ("µm", 1e6), "yd_abs_m": ("µm", 1e6), "yd_std_m": ("µm", 1e6), "yd_mean_m": ("µm", 1e6),
+    "mode_mean_m": ("µm", 1e6), "err_mean_m": ("µm", 1e6),
+}
+"""Indicators whose healthy value is near zero: their health indicator is the residual in these units."""
+
+
+def indicator_unit(name: str) -> str:
+    """The unit of a candidate's health indicator: ``%`` of the baseline mean, or mA / µm."""
+    return ABSOLUTE[name][0] if name in ABSOLUTE else "%"
+
+
+def health_indicator(s: ActuatorSeries, n_baseline: int, *, correct: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Health indicators of every candidate of ``s``, ``(N, F)`` [`indicator_unit`], and their
+    baseline standard deviations ``(F,)``: the condition-corrected residual (`condition_residuals`)
+    in % of the actuator's baseline mean for gains and spreads (a crack changes the mechanical gain
+    by a fraction, docs/model.md §3.1), and in mA or µm for the indicators whose healthy value is
+    near zero (`ABSOLUTE`: null bias, LVDT difference), where the failure criterion itself is
+    absolute (4 mA of null bias, a backlash in µm). It reads the actuator's measured points only."""
+    r, mean, sd = condition_residuals(s, n_baseline, correct=correct)
+    hi = np.empty_like(r)
+    scale = np.empty_like(sd)
+    for j, name in enumerate(s.names):
+        if name in ABSOLUTE:
+            f = ABSOLUTE[name][1]
+        else:
+            f = 100.0 / abs(mean[j]) if mean[j] != 0 else 1.0
+        hi[:, j] = f * r[:, j]
+        scale[j] = f * sd[j]
+    return hi, scale
+
+
+def monitored_indicators(s: ActuatorSeries, features: Sequence[str], n_baseline: int, *, correct: bool = True):
+    """The health indicators of ``features`` of one actuator, ``(N, F)`` [`indicator_unit`]."""
+    hi, _ = health_indicator(s, n_baseline, correct=correct)
+    return hi[:, [s.names.index(f) for f in features]]
+
+
+def stack_padded(rows: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Pad ``(N_i, ...)`` arrays to ``(U, N_max, ...)`` with each one's last row; the mask of real points."""
+    n = max(r.shape[0] for r in rows)
+    out = np.stack([np.concatenate([r, np.repeat(r[-1:], n - r.shape[0], axis=0)]) for r in rows])
+    valid = np.stack([np.arange(n) < r.shape[0] for r in rows])
+    return out, valid

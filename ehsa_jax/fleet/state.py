@@ -1,24 +1,21 @@
-"""Campaign state carried from flight to flight, the fault-growth hook and the fault → parameter map.
+"""Campaign state carried from flight to flight, and the fault → parameter map.
 
 `FleetState` is what `lax.scan` over flights carries (and what a checkpoint stores): the PRNG key
 of every aircraft, the index of the next flight, each actuator's fault state (`FaultState`) and the
 usage accumulated since the aircraft entered service (`UsageState`). Leading axis: aircraft.
+`initial` gives a campaign's fleet and its state before flight 0 from the seed.
 
 The fault models live in `ehsa_jax.faults`; what is here is the wiring they plug into:
 - `flight_usage(summary, gust_exceedances, active, flight, settings)`: one flight's usage, the
   flight-level counts of the usage summary plus the measures the fault laws need, from the usage
   track (`ehsa_jax.faults.usage.flight_measures`: rainflow cycles of the spring moment, magnet
   thermal excess, gust excess, bearing work); every entry of `UsageState` is a sum over flights.
-- `grow_faults(faults, usage, flight_usage)`: the growth hook of the healthy campaign (identity).
 - `apply_faults(params, faults)`: the fault state → parameters of the next flight
-  (`ehsa_jax.faults.apply_faults`): k_w(a) of the cracked feedback spring
-  (`crack_stiffness_loss`), D added to ``torque_motor.demag``, the jet-pipe offset to
-  ``first_stage.x_j0``, the rod-end free play to ``mechanics.backlash``.
+  (`ehsa_jax.faults.apply_faults`: each registered mode's effect).
+The growth of the faults is the fault laws' (`ehsa_jax.fleet.laws.FaultLaws.grow`).
 """
 
 from __future__ import annotations
-
-from typing import Callable
 
 import equinox as eqx
 import jax
@@ -26,12 +23,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .. import params as P
-from ..faults import crack as _crack
 from ..faults import models as _models
 from ..faults import usage as _usage
 from ..faults.base import FaultState as FaultState
 from ..scenario.flight import Flight
 from ..scenario.settings import ScenarioSettings
+from .config import CampaignConfig
+from .sampling import sample_fleet
 
 
 class UsageState(eqx.Module):
@@ -84,9 +82,8 @@ class FleetState(eqx.Module):
 
 
 def healthy_faults(n_aircraft: int, dtype) -> FaultState:
-    """The initial fault state of a healthy fleet: every fault zero, ``(A, 2)``."""
-    z = jnp.zeros((n_aircraft, 2), dtype)
-    return FaultState(z, z, z, z)
+    """The initial fault state of a healthy fleet: every registered mode's size zero, ``(A, 2)``."""
+    return FaultState.zeros((n_aircraft, 2), dtype)
 
 
 def zero_usage(n_aircraft: int, dtype) -> UsageState:
@@ -107,6 +104,17 @@ def init_state(key, n_aircraft: int, dtype, faults: FaultState | None = None) ->
         usage=zero_usage(n_aircraft, dtype),
         active=jnp.ones((n_aircraft,), bool),
     )
+
+
+def initial(cfg: CampaignConfig, nominal: P.PairParams, faults: FaultState | None = None
+            ) -> tuple[P.PairParams, FleetState]:
+    """The fleet parameters and the state before flight 0, both from ``cfg.seed``: the fleet drawn
+    in its tolerance bands (`ehsa_jax.fleet.sampling.sample_fleet`) and the per-aircraft keys
+    (`init_state`) from the two halves of ``key(seed)``; ``faults``: seeded faults ``(A, 2)``
+    (default healthy)."""
+    k_fleet, k_flights = jax.random.split(jax.random.key(cfg.seed))
+    fleet = sample_fleet(k_fleet, nominal, cfg.spreads, cfg.aircraft)
+    return fleet, init_state(k_flights, cfg.aircraft, cfg.jnp_dtype, faults)
 
 
 def flight_usage(summary: dict, gust_exceedances, active, flight: Flight, settings: ScenarioSettings,
@@ -136,31 +144,8 @@ def accumulate(usage: UsageState, inc: dict[str, Array]) -> UsageState:
     return UsageState(**{k: getattr(usage, k) + inc[k] for k in UsageState.__dataclass_fields__})
 
 
-GrowFn = Callable[[FaultState, UsageState, dict], FaultState]
-
-
-def grow_faults(faults: FaultState, usage: UsageState, flight_usage: dict) -> FaultState:
-    r"""**Fault-growth hook** of the healthy campaign: no fault grows (identity).
-
-    Called after every flight, for one aircraft, with its fault state ``(2,)``, its accumulated
-    `UsageState` (this flight included) and this flight's usage (`flight_usage`). A fault model
-    replaces it by a function of the same signature, e.g. Paris crack growth per load cycle
-    da/dN = C ΔK^m driven by ``flight_usage["load_cycles"]``.
-    """
-    del usage, flight_usage
-    return faults
-
-
-def crack_stiffness_loss(crack_m):
-    r"""Relative loss of feedback-spring stiffness 1 − k_w(a)/k_w(0) for a crack of depth
-    ``crack_m`` [-] (`ehsa_jax.faults.crack.stiffness_ratio`: compliance of the cracked blade)."""
-    return 1.0 - _crack.stiffness_ratio(crack_m)
-
-
 def apply_faults(params: P.PairParams, faults: FaultState) -> P.PairParams:
-    r"""The parameters of a pair with fault state ``faults`` ``(2,)`` (`ehsa_jax.faults.apply_faults`).
-
-    D ← D_nom + demag;  x_j0 ← x_j0,nom + jet_offset;  B ← B_nom + backlash;
-    k_w ← k_w,nom (1 − `crack_stiffness_loss`(crack)).
-    """
+    r"""The parameters of a pair with fault state ``faults`` ``(2,)`` (`ehsa_jax.faults.apply_faults`:
+    each registered mode's effect, e.g. k_w ← k_w,nom k_w(a)/k_w(0) of the cracked spring,
+    D ← D_nom + demag, x_j0 ← x_j0,nom + jet_offset, B ← B_nom + backlash)."""
     return _models.apply_faults(params, faults)
