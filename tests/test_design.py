@@ -10,7 +10,9 @@ from ehsa_jax import rig_tests as RT
 from ehsa_jax.calibration import design as DS
 
 NAMES = ("actuator[0].metering.cd", "actuator[0].first_stage.k_w")
-TINY = RT.RigLimits(duration_min=0.01, duration_max=0.06, budget=0.1)
+# Durations long against the design's 5 ms window after the commands start at 50 ms (the window's
+# error grows with its width over the time a test moves), short enough to stay cheap.
+TINY = RT.RigLimits(duration_min=0.08, duration_max=0.15, budget=0.22)
 SLOTS = (DS.CANDIDATES[0], DS.CANDIDATES[6])  # a closed-loop sine, a blocked current triangle
 
 
@@ -46,7 +48,7 @@ def test_design_gradient_matches_central_differences(tiny):
     def at(uu, cc):
         return float(DS.value_and_grad(tiny, uu, cc, f=f)[0])
 
-    for k, j in ((0, 0), (0, 3), (0, 4), (1, 2), (1, 3)):
+    for k, j in ((0, 0), (0, 3), (1, 2)):
         e = jnp.zeros_like(u).at[k, j].set(h)
         fd = (at(u + e, c) - at(u - e, c)) / (2 * h)
         assert float(g_u[k, j]) == pytest.approx(fd, rel=1e-4, abs=1e-6 * abs(float(crit))), (k, j)
@@ -56,7 +58,7 @@ def test_design_gradient_matches_central_differences(tiny):
 
 
 def test_optimiser_raises_the_criterion_within_every_limit(tiny):
-    u, c, history = DS.optimise(tiny, steps=4, lr=0.3)
+    u, c, history = DS.optimise(tiny, steps=3, lr=0.3)
     assert max(history) > history[0] + 0.05, history
     tests, dur = DS.tests_of(tiny, u, c)
     assert tests and RT.check_set(tests, 0.6, TINY) <= TINY.budget

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.linalg
 
 from ehsa_jax import calibration as CAL
 from ehsa_jax import rig as RG
@@ -48,8 +49,18 @@ def test_noise_model_of_a_known_process():
     real = y0 + 0.01 + _var1(rng, a, chol, m, t).reshape(m, 1, t, 2, 4) * sigma
     nm = LK.fit_noise_model(real, y0, sigma, np.array([t]))
     assert np.asarray(nm.order).tolist() == [1]
-    np.testing.assert_allclose(np.asarray(nm.coef)[0, 0], a, atol=0.05)
-    np.testing.assert_allclose(np.asarray(nm.shift).mean(), 0.01, atol=0.02)
+    # Least-squares standard errors of the coefficients, sqrt(S_ii (Γ⁻¹)_jj / n), with Γ the
+    # stationary covariance of the process (Γ = A Γ Aᵀ + S): from 0.001 to 0.038 here.
+    s_innov = chol @ chol.T
+    gamma = scipy.linalg.solve_discrete_lyapunov(a, s_innov)
+    se = np.sqrt(np.outer(np.diag(s_innov), np.diag(np.linalg.inv(gamma))) / (m * (t - LK.MAX_ORDER)))
+    err = np.abs(np.asarray(nm.coef)[0, 0] - a) / se
+    assert err.max() < 4.5, (err.max(), np.unravel_index(err.argmax(), err.shape))
+    # the shift is the realisations' mean less y0; its mean over ticks and channels is the 0.01 put
+    # in, within 4 standard errors of the mean over 32 realisations
+    np.testing.assert_allclose(np.asarray(nm.shift), real.mean(0) - y0, rtol=0, atol=1e-12)
+    per_real = (real - y0).mean(axis=(1, 2, 3, 4))
+    assert abs(per_real.mean() - 0.01) < 4 * per_real.std(ddof=1) / np.sqrt(m), (per_real.mean(), per_real.std())
     fresh = _var1(rng, a, chol, 20, t)
     w = np.asarray(jax.vmap(lambda r: LK.whiten(nm, r[None]))(jnp.asarray(fresh)))[:, 0]
     var = w[:, 20:].var(axis=(0, 1))
@@ -101,14 +112,15 @@ class _Gauss(eqx.Module):
 
 def test_full_sampler_covers_an_exact_posterior():
     """The full model's NUTS engine (warm start, dual-averaging step size, chains one after the other)
-    on linear-Gaussian problems whose posterior is exact: over 25 data sets of 4 parameters the 50 %
-    and 95 % intervals hold the true values at their rates, and the draws' mean and sd match the
-    exact posterior's."""
+    on linear-Gaussian problems whose posterior is exact: over 100 data sets of 4 parameters the 50 %
+    and 95 % intervals hold the true values at their rates (400 intervals: the bands are 4 binomial
+    sds), as often as the exact posterior's own intervals do on the same data sets, and the draws'
+    mean and sd match the exact posterior's."""
     rng = np.random.default_rng(11)
     n = 4
     a = rng.normal(size=(12, n)) * np.array([30.0, 3.0, 1.0, 0.3])  # posterior sds from 0.03 to 0.96
-    in50, in95, err_mean, sd_ratio = [], [], [], []
-    for rep in range(25):
+    in50, in95, err_mean, sd_ratio, exact50, exact95 = [], [], [], [], [], []
+    for rep in range(100):
         zt = rng.normal(size=n)
         y = a @ zt + rng.normal(size=12)
         cov = np.linalg.inv(a.T @ a + np.eye(n))
@@ -123,10 +135,14 @@ def test_full_sampler_covers_an_exact_posterior():
         in95.append((q[0] <= zt) & (zt <= q[3]))
         in50.append((q[1] <= zt) & (zt <= q[2]))
         sd = np.sqrt(np.diag(cov))
+        exact50.append(np.abs(zt - mu) <= 0.6744897501960817 * sd)
+        exact95.append(np.abs(zt - mu) <= 1.959963984540054 * sd)
         err_mean.append((z.mean(0) - mu) / sd)
         sd_ratio.append(z.std(0) / sd)
         assert not div.any() and 0.6 < np.mean(acc) < 0.98
     assert 0.4 <= np.mean(in50) <= 0.6 and 0.9 <= np.mean(in95) <= 0.99, (np.mean(in50), np.mean(in95))
+    # the intervals differ from the exact ones only by the draws' own error
+    assert abs(np.mean(in50) - np.mean(exact50)) <= 0.05 and abs(np.mean(in95) - np.mean(exact95)) <= 0.03
     assert np.sqrt(np.mean(np.square(err_mean))) < 0.15
     assert 0.9 < np.mean(sd_ratio) < 1.1
 

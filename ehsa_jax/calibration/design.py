@@ -61,6 +61,7 @@ from .space import Space, make_space
 FIELDS = ("freq", "freq_end", "offset", "amplitude", "k_load")
 CRITERIA = ("D", "A", "E")
 TAU_WINDOW = 5e-3  # s, width of the duration window
+HORIZON_TAUS = 6  # window widths simulated past duration_max (the window is 0.25 % there)
 CHUNK = 2  # tests per simulation call under two nested tangents (see `problem.model_signals`)
 SHRINK = 0.999  # coupled limits are approached to this fraction (check_test passes by margin)
 
@@ -180,13 +181,17 @@ def make_design(key, *, slots: Sequence[Slot] = CANDIDATES, names: Sequence[str]
             raise ValueError(f"candidate {s.name!r}: unknown field(s) {bad}; allowed {FIELDS}")
     thetas = np.array([[RG.draw_unit(k, space.names)[n] for n in space.names] for k in jr.split(key, n_units)])
     rate = float(nominal().controller.rate_hz)
-    return Design(tuple(slots), thetas, space, criterion, limits, rate, round(limits.duration_max * rate))
+    # The simulated horizon runs past the longest duration by the window's tail, so that a test at
+    # ``duration_max`` keeps the whole of its window (a horizon cut at ``duration_max`` takes
+    # about τ ln 2 off its information).
+    return Design(tuple(slots), thetas, space, criterion, limits, rate,
+                  round((limits.duration_max + HORIZON_TAUS * TAU_WINDOW) * rate))
 
 
 def _batch(design: Design, u, base, sigma) -> RigBatch:
     """The candidates as a `RigBatch` at unconstrained fields ``u`` ``(K, len(FIELDS))`` (traceable)."""
     t = jnp.arange(design.n_ticks, dtype=u.dtype) / design.rate_hz
-    dur = design.limits.duration_max
+    dur = design.limits.duration_max  # a chirp sweeps at the rate of a sweep over duration_max (`tests_of`)
     xs, curs, inputs = [], [], []
     for k, s in enumerate(design.slots):
         v = slot_values(s, u[k], design.limits)
@@ -239,7 +244,7 @@ def _unit_value_and_grad(design: Design, base, sigma, theta, u, c):
 
     def jac_of(uu):
         batch = _batch(design, uu, base, sigma)
-        return jacobian(lambda s: model_signals(params(s), batch, chunk=CHUNK) / sigma, s0)[1]
+        return jacobian(lambda s: model_signals(params(s), batch, chunk=CHUNK) / sigma[None, None, None, :], s0)[1]
 
     def fisher_of(jac, cc):
         return jnp.einsum("ktacn,ktac,ktacm->nm", jac, jnp.broadcast_to(_weights(design, cc), jac.shape[:-1]), jac)
@@ -294,6 +299,9 @@ def tests_of(design: Design, u, c) -> tuple[tuple[RT.RigTest, ...], np.ndarray]:
             continue
         v = {n: float(x) for n, x in slot_values(s, jnp.asarray(u[k]), design.limits).items()}
         d = math.floor(dur[k] * design.rate_hz) / design.rate_hz
+        if s.kind == "chirp":  # the design's sweep rate, reached over the test's own duration
+            span = design.limits.duration_max - RT.T_START
+            v["freq_end"] = v["freq"] + (v["freq_end"] - v["freq"]) * (d - RT.T_START) / span
         out.append(RT.check_test(RT.RigTest(s.name, s.open_loop, s.active, s.kind, v["amplitude"], v["freq"],
                                             v["freq_end"], v["k_load"], v["offset"], d), design.limits))
     return tuple(out), dur
@@ -327,8 +335,9 @@ def optimise(design: Design, *, steps: int = 40, lr: float = 0.2, base=None, sta
             dur = np.asarray(durations(c, design.limits))
             progress(f"design step {k}: criterion {crit:.4f} ({time.time() - t0:.1f} s); durations "
                      + " ".join(f"{s.name}={d:.2f}" for s, d in zip(design.slots, dur)))
-        upd, state = opt.update((-g_u, -g_c), state, (u, c))
-        u, c = optax.apply_updates((u, c), upd)
+        with jax.numpy_dtype_promotion("standard"):  # optax's bias correction mixes its int count with floats
+            upd, state = opt.update((-g_u, -g_c), state, (u, c))
+            u, c = optax.apply_updates((u, c), upd)
     return best[1], best[2], history
 
 
@@ -353,7 +362,7 @@ def fisher_of_tests(design: Design, tests: Sequence[RT.RigTest], default_s: floa
     out = []
     for th in design.thetas:
         params, s0 = _unit_params(design, base, jnp.asarray(th))
-        jac = jax.jit(lambda s: jacobian(lambda q: model_signals(params(q), batch) / sigma, s)[1])(s0)
+        jac = jax.jit(lambda s: jacobian(lambda q: model_signals(params(q), batch) / sigma[None, None, None, :], s)[1])(s0)
         out.append(np.asarray(jnp.einsum("ktacn,ktac,ktacm->nm", jac, jnp.broadcast_to(w, jac.shape[:-1]), jac)))
     return np.stack(out)
 

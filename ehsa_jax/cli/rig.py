@@ -100,6 +100,7 @@ def _design(args, jax, names) -> int:
 
     import numpy as np
 
+    from .. import io
     from .. import rig_tests as RT
     from ..calibration import design as DS
 
@@ -110,7 +111,11 @@ def _design(args, jax, names) -> int:
     point = args.design.with_suffix(".point.npz")  # the best point so far: a rerun continues from it
 
     def keep(u, c, crit):
-        np.savez(point, u=np.asarray(u), c=np.asarray(c), criterion=crit)
+        def write(tmp):
+            with open(tmp, "wb") as f:
+                np.savez(f, u=np.asarray(u), c=np.asarray(c), criterion=crit)
+
+        io.atomic_write(point, write)
 
     start = None
     if point.is_file():
