@@ -50,14 +50,15 @@ def run_unit(u: int, test_set: str, out: Path, *, seed: int, design, full: bool,
     """Rig file and calibration of unit ``u`` on one test set (reused when its calibration.json exists)."""
     import jax
 
+    from ehsa_jax import io
     from ehsa_jax import rig as RG
     from ehsa_jax.cli import calibrate as CLI
 
     d = out / test_set
     rep_path = d / f"unit{u:02d}" / "calibration.json"
     if rep_path.is_file():
-        rep = json.loads(rep_path.read_text())
-        if rep.get("posterior") == ("full" if full else "linearised"):
+        rep = io.read_json(rep_path, "calibration.json file")
+        if rep.get("posterior") == ("full" if full else "linearised") and rep.get("settings") == kw:
             return rep
     rig_path = d / f"unit{u:02d}.npz"
     key = jax.random.fold_in(jax.random.key(seed), u)
@@ -68,17 +69,42 @@ def run_unit(u: int, test_set: str, out: Path, *, seed: int, design, full: bool,
                         posterior="full" if full else "linearised", **kw)
     rep["unit_wall_s"] = time.time() - t0
     rep["load_average"] = os.getloadavg()
-    rep_path.write_text(json.dumps(rep, indent=2))
+    rep["settings"] = kw
+    io.atomic_write_text(rep_path, json.dumps(rep, indent=2))
     progress(f"{test_set} unit {u}: loss {rep['final_loss']:.4g}, fit {rep['wall_s']['fit']:.0f} s, "
              f"posterior ({rep['posterior']}) {rep['wall_s'].get('posterior_full') or rep['wall_s']['posterior_linearised']:.0f} s, "
              f"load {os.getloadavg()[0]:.1f}")
     return rep
 
 
-def summarise(reports: dict[str, list[dict]]) -> dict:
-    """The study's table (module doc) from the reports of each test set."""
+VIEW_FIELDS = ("inside_50", "inside_95", "rank", "flags", "prior_shrink", "posterior_sd_scale")
+
+
+def view(rep: dict, posterior: str) -> dict:
+    """The report ``rep`` as seen through one posterior: ``"full"`` (the report's own fields; only
+    reports of a full-model run) or ``"linearised"`` (the linearised NUTS run that every report
+    holds: its ``*_linearised`` fields where the report is a full-model one)."""
+    suffix = "_linearised" if posterior == "linearised" and rep["posterior"] == "full" else ""
+    params = {}
+    for n, d in rep["params"].items():
+        e = dict(d)
+        for f in VIEW_FIELDS:
+            e[f] = d[f + suffix]
+        e["correlated_with"] = [] if suffix else d["correlated_with"]
+        params[n] = e
+    corr = rep["correlation_linearised"] if suffix else rep["correlation"]
+    names = list(params)
+    for k, n in enumerate(names):
+        if suffix:
+            params[n]["correlated_with"] = [names[j] for j in range(len(names)) if j != k and abs(corr[k][j]) > 0.95]
+    return dict(rep, params=params, correlation=corr)
+
+
+def summarise(reports: dict[str, list[dict]], posterior: str = "linearised") -> dict:
+    """The study's table (module doc) from the reports of each test set, through ``posterior`` (`view`)."""
     out = {}
     for test_set, reps in reports.items():
+        reps = [view(r, posterior) for r in reps if posterior == "linearised" or r["posterior"] == "full"]
         if not reps:
             continue
         names = list(reps[0]["params"])
@@ -93,16 +119,19 @@ def summarise(reports: dict[str, list[dict]]) -> dict:
             truth_ok = bool(in95 >= IDENTIFIED_COVERAGE and np.median(rel) <= IDENTIFIED_REL_ERROR)
             flags_ok = int(sum(not d["flags"] for d in ds))
             lin = [r["linearised_error"][n] for r in reps if r.get("linearised_error")]
+            k = names.index(n)
             tab[n] = dict(
                 units=len(ds), identified_by_flags=flags_ok, identified_by_truth=truth_ok,
                 flags_agree=bool(truth_ok == (flags_ok >= math.ceil(IDENTIFIED_COVERAGE * len(ds)))),
                 rel_error_median=float(np.median(rel)), rel_error_max=float(np.max(rel)),
                 coverage_50=float(in50), coverage_95=float(in95),
                 prior_shrink_median=float(np.median([d["prior_shrink"] for d in ds])),
-                flags=sorted({f for d in ds for f in d["flags"]}),
+                flags={f: int(sum(f in d["flags"] for d in ds)) for f in sorted({f for d in ds for f in d["flags"]})},
                 correlated_with=sorted({p for d in ds for p in d["correlated_with"]}),
-                max_abs_correlation=float(np.median([max(abs(c) for j, c in enumerate(r["correlation"][names.index(n)])
-                                                         if j != names.index(n)) for r in reps])),
+                max_abs_correlation_median=float(np.median([max(abs(c) for j, c in enumerate(r["correlation"][k])
+                                                                if j != k) for r in reps])),
+                most_correlated_with=max(((abs(np.median([r["correlation"][k][j] for r in reps])), names[j])
+                                          for j in range(len(names)) if j != k))[1],
                 sbc_rank_histogram=hist.tolist(),
                 linearised_mean_shift_sd_max=float(max(abs(x["mean_shift_sd"]) for x in lin)) if lin else None,
                 linearised_sd_ratio=[float(min(x["sd_ratio"] for x in lin)), float(max(x["sd_ratio"] for x in lin))]
@@ -111,11 +140,13 @@ def summarise(reports: dict[str, list[dict]]) -> dict:
         all50 = np.mean([d["inside_50"] for r in reps for d in r["params"].values()])
         full = [r for r in reps if r["posterior"] == "full"]
         out[test_set] = dict(
-            units=len(reps), tests=reps[0]["tests"], test_time_s=reps[0]["test_time_s"], params=tab,
+            posterior=posterior, units=len(reps), tests=reps[0]["tests"], test_time_s=reps[0]["test_time_s"],
+            params=tab,
             n_identified_by_truth=int(sum(v["identified_by_truth"] for v in tab.values())),
             n_flags_agree=int(sum(v["flags_agree"] for v in tab.values())),
             coverage_95_all=float(all95), coverage_50_all=float(all50),
             wall_s_fit_median=float(np.median([r["wall_s"]["fit"] for r in reps])),
+            wall_s_posterior_linearised_median=float(np.median([r["wall_s"]["posterior_linearised"] for r in reps])),
             wall_s_posterior_full=[r["wall_s"]["posterior_full"] for r in full],
             nuts_full=[dict(max_rhat=r["nuts_full"]["max_rhat"], min_ess=r["nuts_full"]["min_ess"],
                             divergences=r["nuts_full"]["divergences"]) for r in full],
@@ -181,9 +212,29 @@ def figures(out: Path, reports: dict[str, list[dict]]) -> None:
     plt.close(fig)
 
 
+def load_reports(out: Path, n_units: int, sets=SETS) -> dict[str, list[dict]]:
+    """The calibration reports already written, per test set, in unit order (missing units skipped)."""
+    from ehsa_jax import io
+
+    return {s: [io.read_json(p, "calibration.json file") for u in range(n_units)
+                if (p := out / s / f"unit{u:02d}" / "calibration.json").is_file()] for s in sets}
+
+
+def write_summary(out: Path, reports: dict[str, list[dict]], meta: dict) -> dict:
+    """``summary.json`` (both posteriors' tables) and the figures of the reports so far."""
+    from ehsa_jax import io
+
+    summary = dict(meta, linearised=summarise(reports, "linearised"), full=summarise(reports, "full"))
+    io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    figures(out, {s: [view(r, "linearised") for r in reps] for s, reps in reports.items() if reps})
+    return summary
+
+
 def run(n_units: int = 20, out_dir: str | Path = "experiments/out/identification", *,
-        design: str | Path | None = None, full_units: int = 3, seed: int = 4242,
-        quick: bool = False, sets=SETS, progress=print) -> dict:
+        design: str | Path | None = None, full_units: int = 3, seed: int = 4242, settings: dict | None = None,
+        stop_after_s: float | None = None, sets=SETS, progress=print) -> dict:
+    """Calibrate units ``0 … n_units − 1`` on each test set (each reused when already written), stopping
+    after the unit in progress once ``stop_after_s`` seconds have passed; then the summary."""
     import jax
 
     from ehsa_jax import rig as RG
@@ -192,35 +243,36 @@ def run(n_units: int = 20, out_dir: str | Path = "experiments/out/identification
     design = RG.designed_path() if design is None else Path(design)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    kw = dict(starts=2, lm_iters=10)
-    if quick:
-        n_units, full_units = min(n_units, 2), min(full_units, 1)
-        kw.update(chains=2, warmup=150, samples=200, full_warmup=10, full_samples=20, n_mc=16)
+    kw = dict(starts=2, lm_iters=10) if settings is None else dict(settings)
     t0 = time.time()
-    reports: dict[str, list[dict]] = {s: [] for s in sets}
     for u in range(n_units):
+        if stop_after_s is not None and time.time() - t0 > stop_after_s:
+            progress(f"stopping after {time.time() - t0:.0f} s; run again to continue from unit {u}")
+            break
         for test_set in sets:
-            reports[test_set].append(run_unit(u, test_set, out, seed=seed, design=design, full=u < full_units, kw=kw,
-                                              progress=progress))
-        summary = dict(n_units=u + 1, seed=seed, design=str(design), sets=summarise(reports),
-                       wall_s_total=time.time() - t0)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    figures(out, reports)
-    return summary
+            run_unit(u, test_set, out, seed=seed, design=design, full=u < full_units, kw=kw, progress=progress)
+    reports = load_reports(out, n_units, sets)
+    return write_summary(out, reports, dict(n_units=n_units, seed=seed, design=str(design), settings=kw,
+                                            full_units=full_units, wall_s_this_run=time.time() - t0))
 
 
 def print_table(summary: dict) -> None:
-    """The study's table, one row per parameter and test set."""
-    print(f"{'parameter':38s} {'set':10s} {'flags ok':>8s} {'truth ok':>8s} {'med|rel|%':>9s} {'max|rel|%':>9s} "
-          f"{'cov50':>6s} {'cov95':>6s}  flags")
-    for test_set, s in summary["sets"].items():
-        for n, d in s["params"].items():
-            print(f"{n:38s} {test_set:10s} {d['identified_by_flags']:4d}/{d['units']:<3d} {str(d['identified_by_truth']):>8s} "
-                  f"{100 * d['rel_error_median']:9.3f} {100 * d['rel_error_max']:9.3f} {d['coverage_50']:6.2f} "
-                  f"{d['coverage_95']:6.2f}  {','.join(d['flags'])}")
-        print(f"{test_set}: {s['units']} units, {s['test_time_s']:.2f} s of tests, identified by truth "
-              f"{s['n_identified_by_truth']}/10, flags agree {s['n_flags_agree']}/10, coverage 50 % "
-              f"{s['coverage_50_all']:.3f}, 95 % {s['coverage_95_all']:.3f}")
+    """The study's tables, one row per parameter and test set, for each posterior."""
+    for posterior in ("linearised", "full"):
+        if not summary.get(posterior):
+            continue
+        print(f"posterior: {posterior}")
+        print(f"{'parameter':38s} {'set':10s} {'flags ok':>8s} {'truth ok':>8s} {'med|rel|%':>9s} {'max|rel|%':>9s} "
+              f"{'cov50':>6s} {'cov95':>6s}  flags")
+        for test_set, s in summary[posterior].items():
+            for n, d in s["params"].items():
+                print(f"{n:38s} {test_set:10s} {d['identified_by_flags']:4d}/{d['units']:<3d} "
+                      f"{str(d['identified_by_truth']):>8s} {100 * d['rel_error_median']:9.3f} "
+                      f"{100 * d['rel_error_max']:9.3f} {d['coverage_50']:6.2f} {d['coverage_95']:6.2f}  "
+                      + ",".join(f"{f}:{c}" for f, c in d["flags"].items()))
+            print(f"{test_set}: {s['units']} units, {s['test_time_s']:.2f} s of tests, identified by truth "
+                  f"{s['n_identified_by_truth']}/10, flags agree {s['n_flags_agree']}/10, coverage 50 % "
+                  f"{s['coverage_50_all']:.3f}, 95 % {s['coverage_95_all']:.3f}")
 
 
 def main(argv=None):
@@ -231,10 +283,18 @@ def main(argv=None):
     p.add_argument("--full-units", type=int, default=3)
     p.add_argument("--seed", type=int, default=4242)
     p.add_argument("--sets", default=",".join(SETS))
-    p.add_argument("--quick", action="store_true")
+    p.add_argument("--starts", type=int, default=2)
+    p.add_argument("--lm-iters", type=int, default=10)
+    p.add_argument("--mc", type=int, default=32, help="noise realisations of the likelihood")
+    p.add_argument("--chains", type=int, default=4)
+    p.add_argument("--full-warmup", type=int, default=20)
+    p.add_argument("--full-samples", type=int, default=80)
+    p.add_argument("--stop-after", type=float, default=None, help="seconds after which no new unit starts")
     a = p.parse_args(argv)
-    s = run(a.units, a.out, design=a.design, full_units=a.full_units, seed=a.seed, quick=a.quick,
-            sets=tuple(a.sets.split(",")))
+    settings = dict(starts=a.starts, lm_iters=a.lm_iters, n_mc=a.mc, chains=a.chains, full_warmup=a.full_warmup,
+                    full_samples=a.full_samples)
+    s = run(a.units, a.out, design=a.design, full_units=a.full_units, seed=a.seed, settings=settings,
+            stop_after_s=a.stop_after, sets=tuple(a.sets.split(",")))
     print_table(s)
 
 

@@ -159,7 +159,7 @@ def test_identification_study_designed_tests(tmp_path):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     summary = mod.run(6, tmp_path, full_units=0, sets=("designed",), progress=lambda s: None)
-    s = summary["sets"]["designed"]
+    s = summary["linearised"]["designed"]
     assert 0.85 <= s["coverage_95_all"] <= 1.0 and 0.3 <= s["coverage_50_all"] <= 0.7, s
     for n in ("actuator[0].metering.cd", "actuator[0].first_stage.k_w", "actuator[0].torque_motor.mmf_magnet"):
         d = s["params"][n]

@@ -172,12 +172,16 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
     else:
         post = post_lin
     pid = CAL.posterior_identifiability(prob_f, fit.z, post.samples)
+    pid_lin = CAL.posterior_identifiability(prob_f, fit.z, post_lin.samples) if posterior == "full" else pid
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     flat = post.samples.reshape(-1, len(space.names))
     sd_scale = CAL.theta_to_scale(space, flat).std(0)
     q25, q75 = np.quantile(flat, 0.25, axis=0), np.quantile(flat, 0.75, axis=0)
     ranks = flat[np.linspace(0, len(flat) - 1, RANK_DRAWS).astype(int)]
+    flat_lin = post_lin.samples.reshape(-1, len(space.names))
+    q25_lin, q75_lin = np.quantile(flat_lin, 0.25, axis=0), np.quantile(flat_lin, 0.75, axis=0)
+    ranks_lin = flat_lin[np.linspace(0, len(flat_lin) - 1, RANK_DRAWS).astype(int)]
     if disc:
         est_c, samp_c = CAL.apply_discrepancy(space, fit.theta, post.samples, disc, k_disc)
         flat_c = samp_c.reshape(-1, len(space.names))
@@ -194,7 +198,11 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
                  laplace_prior_shrink=lap["prior_shrink"], laplace_flags=lap["flags"],
                  **pid["params"][n])
         if posterior == "full":
+            d["interval_50_linearised"] = [float(q25_lin[k]), float(q75_lin[k])]
             d["interval_95_linearised"] = [float(post_lin.lo[k]), float(post_lin.hi[k])]
+            d["posterior_sd_scale_linearised"] = float(CAL.theta_to_scale(space, flat_lin).std(0)[k])
+            d["flags_linearised"] = pid_lin["params"][n]["flags"]
+            d["prior_shrink_linearised"] = pid_lin["params"][n]["prior_shrink"]
         d["posterior_sd_scale"] = float(sd_scale[k])
         d["log_scale"] = bool(space.log[k])
         if disc and n in disc:
@@ -216,7 +224,9 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
             d["rel_error"] = float((fit.theta[k] - tv) / den)
             d["rank"] = int(np.sum(ranks[:, k] < tv))
             if posterior == "full":
+                d["inside_50_linearised"] = bool(q25_lin[k] <= tv <= q75_lin[k])
                 d["inside_95_linearised"] = bool(post_lin.lo[k] <= tv <= post_lin.hi[k])
+                d["rank_linearised"] = int(np.sum(ranks_lin[:, k] < tv))
             if disc and n in disc:
                 d["inside_95_corrected"] = bool(lo_c[k] <= tv <= hi_c[k])
                 d["rel_error_corrected"] = float((est_c[k] - tv) / den)
@@ -252,6 +262,7 @@ def calibrate(rig_path, names=None, out_dir="calibration_out", *, tests=None, st
                                    samples=full_samples, leapfrog_per_draw=full_info["leapfrog_per_draw"],
                                    chain_wall_s=full_info["wall_s"])
         report["linearised_error"] = lin_error
+        report["correlation_linearised"] = pid_lin["correlation"]
     CAL.write_toml(out / "calibrated.toml", {n: float(v) for n, v in zip(space.names, fit.theta)},
                  header=f"Calibrated from {Path(rig_path).name} by ehsa_jax.calibration (MAP estimates).")
     io.save_checkpoint(out / "checkpoint", 0, dict(z=np.asarray(fit.z), theta=np.asarray(fit.theta), cov_z=cov,
