@@ -1,7 +1,9 @@
 """Identification study: units from the tolerance bands on the rig, calibrated as a user would.
 
     python experiments/identification.py [--units 20] [--out experiments/out/identification]
-        [--design configs/rig_design.toml] [--full-units 3] [--seed 4242] [--quick]
+        [--design configs/rig_design.toml] [--full-units 3] [--seed 4242] [--sets hand_made,designed]
+        [--starts 2] [--lm-iters 10] [--mc 32] [--chains 4] [--full-warmup 20] [--full-samples 80]
+        [--stop-after SECONDS]
 
 Each unit under test has the parameters `ehsa_jax.rig.DEFAULT_PARAMS` drawn from their bands
 (hidden in its truth file; seeds of this study's own, ``--seed``); the rig runs, on the same unit
@@ -233,10 +235,12 @@ def write_summary(out: Path, reports: dict[str, list[dict]], meta: dict) -> dict
 def run(n_units: int = 20, out_dir: str | Path = "experiments/out/identification", *,
         design: str | Path | None = None, full_units: int = 3, seed: int = 4242, settings: dict | None = None,
         stop_after_s: float | None = None, sets=SETS, progress=print) -> dict:
-    """Calibrate units ``0 … n_units − 1`` on each test set (each reused when already written), stopping
-    after the unit in progress once ``stop_after_s`` seconds have passed; then the summary."""
+    """Calibrate units ``0 … n_units − 1`` on each test set (each reused when already written), then the
+    full-model posterior of units ``0 … full_units − 1``; no new calibration starts once
+    ``stop_after_s`` seconds have passed. Then the summary of every report written so far."""
     import jax
 
+    from ehsa_jax import io
     from ehsa_jax import rig as RG
 
     jax.config.update("jax_enable_x64", True)
@@ -245,12 +249,20 @@ def run(n_units: int = 20, out_dir: str | Path = "experiments/out/identification
     out.mkdir(parents=True, exist_ok=True)
     kw = dict(starts=2, lm_iters=10) if settings is None else dict(settings)
     t0 = time.time()
-    for u in range(n_units):
+    # Every unit on the linearised posterior first, then the full-model posterior of the first
+    # ``full_units`` (its report replaces the linearised one and keeps that one's fields): a run cut
+    # short by ``stop_after_s`` has the whole table before the expensive posteriors.
+    jobs = [(u, s, False) for u in range(n_units) for s in sets]
+    jobs += [(u, s, True) for u in range(full_units) for s in reversed(sets)]
+    for u, test_set, full in jobs:
         if stop_after_s is not None and time.time() - t0 > stop_after_s:
-            progress(f"stopping after {time.time() - t0:.0f} s; run again to continue from unit {u}")
+            progress(f"stopping after {time.time() - t0:.0f} s before unit {u} ({test_set}, "
+                     f"{'full' if full else 'linearised'}); run again to continue")
             break
-        for test_set in sets:
-            run_unit(u, test_set, out, seed=seed, design=design, full=u < full_units, kw=kw, progress=progress)
+        rep_path = out / test_set / f"unit{u:02d}" / "calibration.json"
+        if not full and rep_path.is_file() and io.read_json(rep_path, "calibration.json file").get("settings") == kw:
+            continue  # already done, possibly with the full posterior
+        run_unit(u, test_set, out, seed=seed, design=design, full=full, kw=kw, progress=progress)
     reports = load_reports(out, n_units, sets)
     return write_summary(out, reports, dict(n_units=n_units, seed=seed, design=str(design), settings=kw,
                                             full_units=full_units, wall_s_this_run=time.time() - t0))
