@@ -21,7 +21,7 @@ case (other aircraft, run to failure) and predicts a detected unit from its own 
    g(τ; θ) (`ehsa_jax.phm.trend.select_structure`). Its constants fitted per training life give
    the prior of θ: their mean θ̄ and standard deviation s (at least ``rls_prior_rel`` |θ̄|).
 3. **Hazard zone** (`ehsa_jax.phm.lives.hazard_zone`) from the training lives.
-4. **Online tuning.** The windowed RLS (`ehsa_jax.phm.degradation.WindowedRLS`, window
+4. **Online tuning.** The windowed RLS (`ehsa_jax.phm.rls.WindowedRLS`, window
    ``rls_window``, forgetting ``rls_forgetting``) tunes θ on the unit's own points after its
    detection, one point at a time, from the prior $\mathcal N(\bar\theta, \mathrm{diag}\, s^2)$; an
    additive offset is appended to θ when the expression has none.
@@ -67,6 +67,7 @@ from ..prognosis.noise import default_float
 from ..prognosis.particle_filter import SIRParticleFilter
 from ..prognosis.resampling import get_resampler
 from ..prognosis.rul import HazardZone
+from ..shapes import bucket
 from . import degradation as DG
 from . import paper_kernels as K
 from .forecast import CaseResult, MetricConfig, RULForecast, aggregate, score_forecast
@@ -282,7 +283,7 @@ class PaperChain(AbstractPrognoser):
         life = max(float(tr.t_eol_fh) - reference_time(tr) for tr in train)
         n_steps = int(math.ceil(c.horizon_factor * life / dt))
         # a power of two: the jitted kernels compile once per shape, and units differ in their horizons
-        n_steps = min(c.max_pred_steps, 2 ** int(math.ceil(math.log2(max(n_steps, 64)))))
+        n_steps = min(c.max_pred_steps, bucket(n_steps, 64))
         fit = PaperChainFit(zone=zone, family=family, jstats=jstats, spacing=spacing, dt=dt, n_steps=n_steps)
         if family == "jump":
             return fit
