@@ -13,7 +13,7 @@ def _rows(rng, n=120):
     W = rng.normal(size=(n, len(io.W_VARS)))
     X_s = rng.normal(size=(n, 3))
     X_v = rng.normal(size=(n, 2))
-    T = rng.uniform(size=(n, 4))
+    T = rng.uniform(size=(n, len(io.T_VARS)))
     Y = rng.uniform(0, 5000, size=(n,))
     unit = np.repeat(np.arange(1, 7), n // 6).astype(np.float64)
     A = np.stack([unit, 1 + (np.arange(n) % 2), np.arange(n) // 4, np.ones(n), np.ones(n), np.arange(n) % 8,

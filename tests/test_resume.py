@@ -245,7 +245,7 @@ def _write_small(path: Path, **over) -> io.Dataset:
     rng = np.random.default_rng(0)
     n = 12
     blocks = dict(W=rng.normal(size=(n, len(io.W_VARS))), X_s=rng.normal(size=(n, 2)), X_v=rng.normal(size=(n, 1)),
-                  T=rng.uniform(size=(n, 4)), Y=rng.uniform(1, 9, size=(n,)),
+                  T=rng.uniform(size=(n, len(io.T_VARS))), Y=rng.uniform(1, 9, size=(n,)),
                   A=np.stack([np.repeat([1.0, 2.0], n // 2)] + [np.zeros(n)] * 6, axis=1))
     blocks.update(over)
     ds = io.make_dataset(*blocks.values(), test_units=[2], X_s_var=("a_m", "b_pa"), X_v_var=("c_n",))
