@@ -81,7 +81,7 @@ from .likelihood import NoiseModel as NoiseModel
 from .likelihood import dithered as dithered
 from .likelihood import whiten as whiten
 from .likelihood import fit_noise_model as fit_noise_model
-from .likelihood import estimate as estimate_noise
+from .problem import estimate_noise as estimate_noise
 from .problem import rescale as rescale
 from .problem import params_at as params_at
 from .problem import residuals as residuals

@@ -13,7 +13,8 @@ import jax.random as jr
 import numpy as np
 
 from . import likelihood as LK
-from .problem import Problem, batch_loss, irls_weights, jacobian, loss, rescale, residuals, rho, with_noise
+from .problem import (Problem, batch_loss, estimate_noise, irls_weights, jacobian, loss, rescale, residuals, rho,
+                      with_noise)
 from .space import Space, prior_residuals, to_physical, to_unconstrained
 
 LIKELIHOODS = ("mc", "ideal", "given")
@@ -176,7 +177,7 @@ def fit(prob: Problem, key=None, *, z0=None, n_starts: int = 2, adam_steps: int 
             # onto a box edge, where the bijector is flat and no later pass can pull them back).
             best = int(np.argmin(np.asarray(batch_loss(prob, z)))) if n_s > 1 else 0
             t0 = time.time()
-            prob = with_noise(prob, LK.estimate(prob, z[best], keys[k_pass], n_mc=n_mc))
+            prob = with_noise(prob, estimate_noise(prob, z[best], keys[k_pass], n_mc=n_mc))
             if progress:
                 progress(f"likelihood at the estimate: {n_mc} realisations, VAR orders "
                          f"{np.asarray(prob.noise.order).tolist()} ({time.time() - t0:.1f} s)")

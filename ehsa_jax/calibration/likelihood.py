@@ -9,7 +9,7 @@ $$ y \sim \mathcal N\big(m(\theta), \Sigma\big), \qquad m(\theta) = \mathrm E_\e
    \qquad \Sigma = \mathrm{Cov}_\eta f(\hat\theta, \eta), $$
 
 both taken by Monte Carlo over M noise realisations of the calibration model
-(`NoiseModel`, `estimate`):
+(`NoiseModel`; estimated for a calibration problem by `ehsa_jax.calibration.problem.estimate_noise`):
 
 - **Quantisers as noise** (`dithered`). Each ADC's input carries noise of the order of its
   quantum (LVDT: 20 µm rms on 17.7 µm), so its error is uniform, of variance q²/12 and
@@ -174,16 +174,3 @@ def fit_noise_model(real: np.ndarray, y0: np.ndarray, sigma: np.ndarray, lengths
 def noise_keys(key, n_mc: int, n_tests: int):
     """``(n_mc, n_tests)`` PRNG keys of the realisations."""
     return jr.split(key, n_mc * n_tests).reshape(n_mc, n_tests)
-
-
-def estimate(prob, z, key, *, n_mc: int = N_MC, max_order: int = MAX_ORDER, window: int = WINDOW) -> NoiseModel:
-    r"""The `NoiseModel` of a calibration problem at unconstrained ``z``: ``n_mc`` realisations of the
-    dithered model with sensor noise (`ehsa_jax.calibration.problem.realisations`), the noise-free
-    signals y0 at ``z``, `fit_noise_model`."""
-    from .problem import realisations, signals_at
-
-    keys = noise_keys(key, n_mc, prob.batch.data.shape[0])
-    real = np.asarray(realisations(prob, jnp.asarray(z, prob.base.dtype), keys))
-    y0 = np.asarray(signals_at(prob, jnp.asarray(z, prob.base.dtype)))
-    return fit_noise_model(real, y0, np.asarray(prob.batch.sigma), np.asarray(prob.batch.lengths),
-                           max_order=max_order, window=window)

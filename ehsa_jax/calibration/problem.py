@@ -15,7 +15,7 @@ from .. import rig as RG
 from ..config import nominal
 from ..params import PairParams
 from ..simulate import DT, SOLVER, simulate_batch
-from .likelihood import NoiseModel, dithered, whiten
+from .likelihood import MAX_ORDER, N_MC, WINDOW, NoiseModel, dithered, fit_noise_model, noise_keys, whiten
 from .space import Space, make_space, prior_residuals, to_physical
 
 HUBER_DELTA = 3.0  # residuals beyond 3 sigma count linearly (outliers)
@@ -247,3 +247,15 @@ def loss(prob: Problem, z, *, checkpoint: bool = False):
 def signals_at(prob: Problem, z):
     """Model signals ``(B, T, 2, 4)`` of the rig tests at ``z``."""
     return model_signals(params_at(prob, z), prob.batch, dt=prob.dt, solver=prob.solver)
+
+
+def estimate_noise(prob: "Problem", z, key, *, n_mc: int = N_MC, max_order: int = MAX_ORDER,
+                   window: int = WINDOW) -> NoiseModel:
+    r"""The `NoiseModel` of a calibration problem at unconstrained ``z``: ``n_mc`` realisations of the
+    dithered model with sensor noise (`realisations`), the noise-free signals y0 at ``z``,
+    `ehsa_jax.calibration.likelihood.fit_noise_model`."""
+    keys = noise_keys(key, n_mc, prob.batch.data.shape[0])
+    real = np.asarray(realisations(prob, jnp.asarray(z, prob.base.dtype), keys))
+    y0 = np.asarray(signals_at(prob, jnp.asarray(z, prob.base.dtype)))
+    return fit_noise_model(real, y0, np.asarray(prob.batch.sigma), np.asarray(prob.batch.lengths),
+                           max_order=max_order, window=window)
